@@ -1,0 +1,5 @@
+"""Simulator-PC: road courses, vehicle models, the camera renderer and the simulator process.
+
+It knows nothing of reinforcement learning: it renders what a camera on the vehicle sees and
+moves the vehicle by the steering command it receives, like the paper's Simulator-PC (§6.1).
+"""

@@ -1,0 +1,23 @@
+"""The exception tree of the System-PC."""
+
+from __future__ import annotations
+
+
+class SystemPcError(Exception):
+    """Base of every error raised by `system_pc`."""
+
+
+class PerceptionConfigError(SystemPcError, ValueError):
+    """Impossible perception settings (scan rows, camera geometry)."""
+
+
+class AgentConfigError(SystemPcError, ValueError):
+    """Impossible learning parameters (alpha, gamma, epsilon, number of actions)."""
+
+
+class KnowledgeError(SystemPcError):
+    """A knowledge base is damaged, foreign or of an unsupported schema. It is never overwritten."""
+
+
+class ConfigError(SystemPcError, ValueError):
+    """A malformed configuration file or option."""
