@@ -29,3 +29,7 @@ class CanBusError(BridgeError):
 
 class RecordingError(BridgeError):
     """A wire recording is missing, truncated or of a foreign format."""
+
+
+class ZenohSessionError(BridgeError):
+    """A zenoh session cannot be opened (listen endpoint in use, zenoh failed to start)."""
