@@ -21,3 +21,7 @@ class KnowledgeError(SystemPcError):
 
 class ConfigError(SystemPcError, ValueError):
     """A malformed configuration file or option."""
+
+
+class LearningError(SystemPcError, ValueError):
+    """A learning call with impossible input (non-finite reward, negative state, bad neighbours)."""
