@@ -9,8 +9,8 @@ the image centre.
 Rendering is polygon based: every painted region (the asphalt, both edge lines, each dash of the
 centre line) is a strip between two lateral offsets over a station interval. The strip is sampled
 in world space, transformed into the camera, clipped against a near plane (exact, in 3-D, so
-straight edges stay straight), projected, and filled by OpenCV with anti-aliasing and sub-pixel
-vertices. That keeps one 320x240 frame well under a millisecond.
+straight edges stay straight), projected, filled by OpenCV at twice the resolution with
+sub-pixel vertices and area-averaged down (anti-aliasing by supersampling). That keeps one 320x240 frame well under a millisecond.
 
 The ground-truth projection intersects the same projected mark edges with the centre line of
 every image row; perception is tested against it.
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -32,6 +33,11 @@ FloatArray = NDArray[np.float64]
 
 _SHIFT = 4  # sub-pixel bits for cv2.fillPoly
 _SCALE = float(1 << _SHIFT)
+_SS = 2  # supersampling factor: polygons are filled at 2x and area-averaged (anti-aliasing)
+# cv2.fillPoly fills every pixel whose centre lies within about half a pixel of the polygon, so
+# a fill is one supersampled pixel too wide: strips are eroded sideways by half a supersampled
+# pixel (a quarter of a native one) before filling.
+_ERODE_PX = 0.5 / _SS
 _NEAR_M = 0.3  # near clipping plane [m]
 
 
@@ -141,8 +147,8 @@ class Camera:
         self._cp, self._sp = math.cos(self._pitch), math.sin(self._pitch)
         self._f = c.focal_px
         # station offsets ahead of the camera: finer near the vehicle, where projections are large
-        near = np.arange(-4.0, 20.0, 0.5)
-        far = np.arange(20.0, c.view_distance_m + 1e-9, 1.0)
+        near = np.arange(-4.0, 20.0, 1.0)
+        far = np.arange(20.0, c.view_distance_m + 1e-9, 2.0)
         self._offsets = np.concatenate([near, far])
         pal = c.palette
         if c.color == "gray":
@@ -153,9 +159,10 @@ class Camera:
         else:
             self._colors = {k: getattr(pal, k) for k in ("sky", "grass", "asphalt", "mark")}
         self._horizon_row = int(np.clip(math.ceil(c.horizon_v_px), 0, c.height_px))
-        self._background = np.empty(c.shape, dtype=np.uint8)
-        self._background[: self._horizon_row] = self._colors["sky"][: c.channels] if c.channels == 3 else self._colors["sky"][0]
-        self._background[self._horizon_row :] = self._colors["grass"][: c.channels] if c.channels == 3 else self._colors["grass"][0]
+        ss_shape = (c.height_px * _SS, c.width_px * _SS) + c.shape[2:]
+        self._background = np.empty(ss_shape, dtype=np.uint8)
+        for rows, key in ((slice(0, self._horizon_row * _SS), "sky"), (slice(self._horizon_row * _SS, None), "grass")):
+            self._background[rows] = self._colors[key] if c.channels == 3 else self._colors[key][0]
 
     # -- geometry ---------------------------------------------------------------------------
     def camera_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[float, float, float]:
@@ -212,7 +219,7 @@ class Camera:
         if inside.all():
             keep = None
         else:
-            def nxt(a: FloatArray) -> FloatArray:
+            def nxt(a: NDArray[Any]) -> NDArray[Any]:
                 return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
 
             cross = inside != nxt(inside)
@@ -225,10 +232,10 @@ class Camera:
             zc = np.stack([zc, np.full(zc.shape, _NEAR_M)], axis=2).reshape(k, -1)
             keep = np.stack([inside, cross], axis=2).reshape(k, -1)
             zc = np.where(keep, zc, 1.0)
-        lim = 8 * max(c.width_px, c.height_px)
-        # OpenCV puts pixel centres on integers: shift continuous coordinates by half a pixel
-        u = np.clip(c.cx_px - 0.5 + self._f * xc / zc, -lim, lim)
-        v = np.clip(c.cy_px - 0.5 + self._f * yc / zc, -lim, lim)
+        lim = 8 * _SS * max(c.width_px, c.height_px)
+        # supersampled continuous coordinates, shifted onto OpenCV's fill convention
+        u = np.clip((c.cx_px + self._f * xc / zc) * _SS - 0.5, -lim, lim)
+        v = np.clip((c.cy_px + self._f * yc / zc) * _SS - 0.5, -lim, lim)
         pts = np.rint(np.stack([u, v], axis=2) * _SCALE).astype(np.int32)
         if keep is None:
             return list(pts)
@@ -256,7 +263,33 @@ class Camera:
         ring_cs = np.concatenate([cs, cs[:, ::-1]], axis=1)
         n = s2.shape[1]
         d = np.repeat(d_pairs, n, axis=1)
-        return self.world_to_camera(ring_c_x - d * ring_sn, ring_c_y + d * ring_cs, pose)
+        xc, yc, zc = self.world_to_camera(ring_c_x - d * ring_sn, ring_c_y + d * ring_cs, pose)
+        return self._erode(xc, yc, zc, n)
+
+    def _erode(self, xc: FloatArray, yc: FloatArray, zc: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Move every ring vertex ``_ERODE_PX`` pixels inwards in the image, along the normal.
+
+        Each ring is side A (n vertices) then side B reversed. The image-space normal of a side
+        is taken from its projected tangent and oriented towards the other side; end vertices
+        also move along the tangent, so dashes shrink at their ends too. Moving (X, Y) by
+        (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
+        """
+        z = np.maximum(zc, _NEAR_M)
+        u, v = xc / z, yc / z  # normalised image coordinates (pixels / f)
+        a = np.stack([u[:, :n], v[:, :n]], axis=2)
+        b = np.stack([u[:, n:][:, ::-1], v[:, n:][:, ::-1]], axis=2)
+        shifts = []
+        for side, other in ((a, b), (b, a)):
+            tan = np.concatenate([side[:, 1:2] - side[:, :1], side[:, 2:] - side[:, :-2], side[:, -1:] - side[:, -2:-1]], axis=1)
+            tan /= np.maximum(np.sqrt(tan[..., :1] ** 2 + tan[..., 1:] ** 2), 1e-12)
+            nrm = np.stack([-tan[..., 1], tan[..., 0]], axis=2)
+            inward = np.sign(np.sum(nrm * (other - side), axis=2, keepdims=True))
+            shift = nrm * inward
+            shift[:, 0] += tan[:, 0]
+            shift[:, -1] -= tan[:, -1]
+            shifts.append(shift)
+        sh = np.concatenate([shifts[0], shifts[1][:, ::-1]], axis=1) * (_ERODE_PX / self._f)
+        return xc + sh[..., 0] * zc, yc + sh[..., 1] * zc, zc
 
     # -- rendering --------------------------------------------------------------------------
     def render(
@@ -274,38 +307,40 @@ class Camera:
             s = s[(s >= 0.0) & (s <= road.length_m)]
         img = self._background.copy()
         if len(s) < 2:
-            return img
+            return self._downsample(img)
         h = road.half_width_m
         left, centre, right = road.marks
-        pairs = np.array(
-            [
-                [h, -h],
-                [left.left_edge_d_m, left.right_edge_d_m],
-                [right.left_edge_d_m, right.right_edge_d_m],
-            ]
-        )
-        polys = self._polygons(*self._rings(road, s, pairs, pose))
         spec = road.mark_spec
         first = math.floor(s[0] / spec.period_m) * spec.period_m
         starts = np.arange(first, s[-1], spec.period_m)
         a = np.maximum(starts, s[0])
         b = np.minimum(starts + spec.dash_m, s[-1])
         a, b = a[b > a], b[b > a]
+        # every ring gets the same number of stations, so strips and dashes go in one batch
+        n = len(s)
+        frac = np.linspace(0.0, 1.0, n)
+        grid = np.vstack([np.broadcast_to(s, (3, n)), a[:, None] + (b - a)[:, None] * frac[None, :]])
+        pairs = np.vstack(
+            [
+                [[h, -h], [left.left_edge_d_m, left.right_edge_d_m], [right.left_edge_d_m, right.right_edge_d_m]],
+                np.tile([centre.left_edge_d_m, centre.right_edge_d_m], (len(a), 1)),
+            ]
+        )
+        polys = self._polygons(*self._rings(road, grid, pairs, pose))
         dash_polys: list[NDArray[np.int32] | None] = []
-        if len(a):
-            frac = np.linspace(0.0, 1.0, 5)
-            ds = a[:, None] + (b - a)[:, None] * frac[None, :]
-            dpairs = np.tile([centre.left_edge_d_m, centre.right_edge_d_m], (len(a), 1))
-            dash_polys = self._polygons(*self._rings(road, ds, dpairs, pose))
         col = self._colors
         if polys[0] is not None:
-            cv2.fillPoly(img, [polys[0]], col["asphalt"], lineType=cv2.LINE_AA, shift=_SHIFT)
+            cv2.fillPoly(img, [polys[0]], col["asphalt"], lineType=cv2.LINE_8, shift=_SHIFT)
         marks = [p for p in polys[1:] + dash_polys if p is not None]
         if marks:
-            cv2.fillPoly(img, marks, col["mark"], lineType=cv2.LINE_AA, shift=_SHIFT)
+            cv2.fillPoly(img, marks, col["mark"], lineType=cv2.LINE_8, shift=_SHIFT)
         if self._horizon_row > 0:
-            img[: self._horizon_row] = self._background[: self._horizon_row]
-        return img
+            img[: self._horizon_row * _SS] = self._background[: self._horizon_row * _SS]
+        return self._downsample(img)
+
+    def _downsample(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        c = self.config
+        return np.asarray(cv2.resize(img, (c.width_px, c.height_px), interpolation=cv2.INTER_AREA), dtype=np.uint8)
 
     def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:
         """Where each mark's edges appear on the centre line of every image row."""

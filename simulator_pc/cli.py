@@ -47,7 +47,7 @@ def render_course(
         steps = int(np.ceil(road.length_m / params.speed_mps * fps)) + 1
     fourcc = "mp4v" if out.suffix.lower() == ".mp4" else "MJPG"
     out.parent.mkdir(parents=True, exist_ok=True)
-    writer = cv2.VideoWriter(str(out), cv2.VideoWriter_fourcc(*fourcc), fps, (width, height))
+    writer = cv2.VideoWriter(str(out), cv2.VideoWriter.fourcc(*fourcc), fps, (width, height))
     if not writer.isOpened():
         raise SimulatorError(f"{out}: cannot open a video writer for this file type (use .mp4 or .avi)")
     offsets = []
@@ -91,12 +91,6 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, default=240)
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
-    try:
-        from simulator_pc import process
-    except ImportError:  # the process on the links is optional until its issue lands
-        process = None  # type: ignore[assignment]
-    if process is not None:
-        process.add_subparser(sub)
     return p
 
 

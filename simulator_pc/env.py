@@ -22,7 +22,7 @@ from gymnasium import spaces
 
 from simulator_pc.camera import CameraConfig
 from simulator_pc.road import Road, resolve_track
-from simulator_pc.simulation import SimConfig, Simulation
+from simulator_pc.simulation import SimConfig, Simulation, Telemetry
 from simulator_pc.vehicle import N_COMMANDS, VehicleParams, vehicle_preset
 
 ENV_ID = "rlsteer/Road-v0"
@@ -68,7 +68,13 @@ class RoadEnv(gym.Env[np.ndarray, np.int64]):
         random_start = None if not options else options.get("random_start")
         tel = self.sim.reset(self.np_random, random_start=random_start)
         self._last_obs = self.sim.render()
-        return self._last_obs, tel.as_dict()
+        return self._last_obs, self._info(tel)
+
+    @staticmethod
+    def _info(tel: Telemetry) -> dict[str, Any]:
+        info = tel.as_dict()
+        info.pop("episode")  # a counter across resets: seeded resets must give equal infos
+        return info
 
     def step(self, action: np.int64 | int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         a = int(action)
@@ -81,9 +87,9 @@ class RoadEnv(gym.Env[np.ndarray, np.int64]):
         else:
             reward = 1.0 - (tel.lateral_offset_m / self.sim.road.half_width_m) ** 2
         terminated = self.sim.done
-        return self._last_obs, reward, terminated, False, tel.as_dict()
+        return self._last_obs, reward, terminated, False, self._info(tel)
 
-    def render(self) -> np.ndarray | None:  # type: ignore[override]
+    def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":
             return None
         img = self._last_obs if self._last_obs is not None else self.sim.render()

@@ -274,7 +274,7 @@ class Road:
         mid = (theta[1:] + theta[:-1]) / 2
         # chord length of an arc of length ds with heading change dth: ds * sinc(dth/2)
         dth = np.diff(theta)
-        chord = ds * np.sinc(dth / (2 * np.pi))
+        chord: FloatArray = ds * np.sinc(dth / (2 * np.pi)).astype(np.float64)
         x = x0 + np.concatenate([[0.0], np.cumsum(chord * np.cos(mid))])
         y = y0 + np.concatenate([[0.0], np.cumsum(chord * np.sin(mid))])
         if closed:
@@ -285,7 +285,7 @@ class Road:
             y = y - (y[-1] - y[0]) * frac
             turn = theta[-1] - theta[0]
             theta = theta - (turn - 2 * np.pi * np.sign(turn)) * frac
-        return cls(s, x, y, theta, kappa, closed=closed, **kwargs)
+        return cls(s, x, y, np.asarray(theta, dtype=np.float64), kappa, closed=closed, **kwargs)
 
     @classmethod
     def from_points(
