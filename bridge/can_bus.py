@@ -101,16 +101,7 @@ class CanBusConfig:
     bitrate: int = DEFAULT_BITRATE
 
     def __post_init__(self) -> None:
-        if not isinstance(self.interface, str) or not self.interface:
-            raise LinkConfigError(f"can.interface: must be a non-empty string, got {self.interface!r}")
-        if self.interface in FORBIDDEN_INTERFACES:
-            raise LinkConfigError(
-                f"can.interface: {self.interface!r} is not allowed (multicast is forbidden); "
-                "use 'remote' with the converter box"
-            )
-        if self.interface not in can.VALID_INTERFACES:
-            valid = ", ".join(sorted(can.VALID_INTERFACES - FORBIDDEN_INTERFACES))
-            raise LinkConfigError(f"can.interface: unknown interface {self.interface!r}; one of {valid}")
+        _check_interface(self.interface)
         if not isinstance(self.channel, str) or not self.channel:
             raise LinkConfigError(f"can.channel: must be a non-empty string, got {self.channel!r}")
         if self.interface == "remote":
@@ -199,12 +190,26 @@ class CanBusConfig:
         if "bitrate" in merged:
             merged["bitrate"] = _parse_bitrate(merged["bitrate"])
         chosen = merged.get("interface", DEFAULT_INTERFACE)
-        if "channel" not in merged and isinstance(chosen, str):
+        _check_interface(chosen)
+        if "channel" not in merged:
             default_channel = DEFAULT_CHANNELS.get(chosen)
             if default_channel is None:
                 raise LinkConfigError(f"can.channel: interface {chosen!r} needs a channel")
             merged["channel"] = default_channel
         return cls(**merged)
+
+
+def _check_interface(interface: object) -> None:
+    if not isinstance(interface, str) or not interface:
+        raise LinkConfigError(f"can.interface: must be a non-empty string, got {interface!r}")
+    if interface in FORBIDDEN_INTERFACES:
+        raise LinkConfigError(
+            f"can.interface: {interface!r} is not allowed (multicast is forbidden); "
+            "use 'remote' with the converter box"
+        )
+    if interface not in can.VALID_INTERFACES:
+        valid = ", ".join(sorted(can.VALID_INTERFACES - FORBIDDEN_INTERFACES))
+        raise LinkConfigError(f"can.interface: unknown interface {interface!r}; one of {valid}")
 
 
 def _check_hub_url(url: str) -> None:

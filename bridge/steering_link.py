@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -116,9 +117,16 @@ class _Endpoint:
             return
         self._closed = True
         if self._owns_bus:
-            # A bus whose hub is already gone may fail to say goodbye; closing still succeeds.
-            with contextlib.suppress(Exception):
+            try:
                 self._bus.shutdown()
+            except Exception:
+                # A remote bus whose hub is already gone fails to say goodbye. Close its
+                # socket and mark it shut down, so that its finaliser does not try again.
+                sock = getattr(self._bus, "socket", None)
+                if isinstance(sock, socket.socket):
+                    sock.close()
+                with contextlib.suppress(Exception):
+                    can.BusABC.shutdown(self._bus)
 
     def __enter__(self) -> Self:
         return self

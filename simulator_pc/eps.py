@@ -290,6 +290,9 @@ class Eps:
         self._time = now
 
     def _slew(self, dt: float) -> None:
+        if math.isinf(self.rate_limit_radps):
+            self._output_rad = self._target_rad  # no actuator limit: follow at once
+            return
         if dt <= 0:
             return
         error = self._target_rad - self._output_rad
