@@ -563,7 +563,6 @@ class Agent:
             # the matched situation always takes part: it replaces the farthest neighbour
             nearest = [*nearest[:-1], (state, seen[state])]
         ids = np.array([sid for sid, _ in nearest], dtype=np.intp)
-        self.table.ensure_states(int(ids.max()) + 1)
         weights = share_weights(np.array([d for _, d in nearest]), self.config.share_bandwidth)
         return ids, weights
 
@@ -646,8 +645,9 @@ class Agent:
             if not _is_real(reward) or not math.isfinite(float(reward)):
                 raise LearningError(f"reward must be a finite number, got {reward!r}")
             reward = float(reward)
-        self.table.ensure_states(state + 1)
         ids, weights = self._neighbourhood(state, neighbours)
+        # grow only after every input was validated: bad input leaves the table untouched
+        self.table.ensure_states(state + 1 if ids is None else max(state, int(ids.max())) + 1)
 
         had_pending = self._pending is not None
         if had_pending and reward is None:
@@ -711,6 +711,8 @@ class Agent:
         if state >= self.table.n_states:
             return np.full(self.config.n_actions, self.config.initial_q)
         ids, weights = self._neighbourhood(state, neighbours)
+        if ids is not None:
+            self.table.ensure_states(int(ids.max()) + 1)
         return np.array(self._values(state, ids, weights), dtype=np.float64)
 
     def greedy_action(

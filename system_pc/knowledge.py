@@ -331,6 +331,8 @@ def _connect_ro(path: Path) -> sqlite3.Connection:
 def _read(con: sqlite3.Connection, path: Path) -> KnowledgeSnapshot:
     app_id = con.execute("PRAGMA application_id").fetchone()[0]
     tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if app_id == APPLICATION_ID and "meta" not in tables:
+        raise _fail(path, "damaged or incompletely written rlsteer knowledge base (no meta table)")
     if app_id != APPLICATION_ID or "meta" not in tables:
         raise _fail(
             path,

@@ -20,8 +20,8 @@ system ``(W + lam K) f = W Q`` with ``K = D R^-1 D^T`` (``D`` the second divided
 value simply gets weight 0 — the minimiser over splines with knots at the visible actions is
 also a spline on the full knot set, so that is EXACTLY scipy's fit on the visible subset
 (tested against scipy on random rows). Because ``K`` is the same for every situation, the whole
-table is one batched 11x11 linear solve: ~1,000 situations in about a millisecond, where a
-``make_smoothing_spline`` call per row costs ~0.3 ms each.
+table is one batched 11x11 linear solve: 1,000 situations in ~2 ms, where one
+``make_smoothing_spline`` call per row costs ~0.5 ms each (see bench/smoothness.py).
 
 Weights: ``w_a = max(count_a, 1)`` normalised to mean 1 over the visible values of the row, so a
 fixed ``lam`` keeps its meaning while counts grow from tens to thousands.
