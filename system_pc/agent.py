@@ -16,7 +16,9 @@ Optional kNN value sharing (``k_share > 1``): the value of a situation is the we
 the rows of its k nearest stored situations, ``Q~(s, .) = sum_n w_n Q(n, .)`` with
 ``w_n ∝ exp(-d_n^2 / h^2)`` normalised to sum 1, and the TD step is spread over the same rows
 in proportion to their weights (``Q(n, a) += alpha * w_n * TDerr``) — the gradient of that
-linear average, i.e. kNN-TD. With ``k_share == 1`` it is exactly the plain table.
+linear average, i.e. kNN-TD. With ``k_share == 1`` it is exactly the plain table. The update
+count is incremented only for the matched situation (the one the agent was really in), so the
+Smoothness measure still hides values no situation has actually confirmed.
 """
 
 from __future__ import annotations

@@ -49,7 +49,8 @@ Schema (version 1)
         action       INTEGER NOT NULL,  -- 0 = sharp left ... n_actions-1 = sharp right
         q            REAL NOT NULL,
         count        INTEGER NOT NULL,  -- number of TD updates of this value
-        PRIMARY KEY (situation_id, action)) WITHOUT ROWID;
+        PRIMARY KEY (situation_id, action)
+) WITHOUT ROWID;
 
     CREATE TABLE arrays (          -- named numpy arrays of other components
         name  TEXT PRIMARY KEY,        -- e.g. 'marks/position_counts', 'agent/counters'
@@ -99,29 +100,38 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 DEFAULT_VEHICLE = "ego"
 
 _SCHEMA = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE situations (
-    id INTEGER PRIMARY KEY,
-    acsd BLOB NOT NULL,
-    action INTEGER NOT NULL,
-    visits INTEGER NOT NULL);
-CREATE TABLE qvalues (
+CREATE TABLE meta (  -- rlsteer knowledge base, see system_pc/knowledge.py
+    key TEXT PRIMARY KEY,  -- format, schema_version, created_utc, updated_utc, seed, vehicle,
+                           -- config (JSON), metadata (JSON), n_states, n_actions,
+                           -- situation_dim, content_sha256
+    value TEXT NOT NULL
+);
+CREATE TABLE situations (  -- one row per state s
+    id INTEGER PRIMARY KEY,  -- state index 0 .. n_states-1
+    acsd BLOB NOT NULL,  -- ACSD vector, situation_dim little-endian float32
+    action INTEGER NOT NULL,  -- action stored with the situation, -1 = none
+    visits INTEGER NOT NULL  -- how often the situation was met
+);
+CREATE TABLE qvalues (  -- Q(s, a) for every situation x action
     situation_id INTEGER NOT NULL REFERENCES situations(id),
-    action INTEGER NOT NULL,
+    action INTEGER NOT NULL,  -- 0 = sharp left ... n_actions-1 = sharp right
     q REAL NOT NULL,
-    count INTEGER NOT NULL,
-    PRIMARY KEY (situation_id, action)) WITHOUT ROWID;
-CREATE TABLE arrays (
-    name TEXT PRIMARY KEY,
-    dtype TEXT NOT NULL,
-    shape TEXT NOT NULL,
-    data BLOB NOT NULL);
-CREATE TABLE history (
+    count INTEGER NOT NULL,  -- number of TD updates of this value
+    PRIMARY KEY (situation_id, action)
+) WITHOUT ROWID;
+CREATE TABLE arrays (  -- named numpy arrays of other components
+    name TEXT PRIMARY KEY,  -- e.g. marks/position_counts, agent/counters
+    dtype TEXT NOT NULL,  -- numpy dtype string with byte order, e.g. <f4
+    shape TEXT NOT NULL,  -- JSON list, e.g. [11, 64]
+    data BLOB NOT NULL  -- C-order raw bytes
+);
+CREATE TABLE history (  -- learning curves: tderr, smoothness, ...
     series TEXT NOT NULL,
-    idx INTEGER NOT NULL,
-    step INTEGER NOT NULL,
-    value REAL,
-    PRIMARY KEY (series, idx)) WITHOUT ROWID;
+    idx INTEGER NOT NULL,  -- 0, 1, 2, ... within the series
+    step INTEGER NOT NULL,  -- action index t
+    value REAL,  -- NULL = NaN
+    PRIMARY KEY (series, idx)
+) WITHOUT ROWID;
 """
 _TABLES = ("arrays", "history", "meta", "qvalues", "situations")
 _ARRAY_KINDS = "biufc"
@@ -529,10 +539,8 @@ def _write_db(tmp: Path, snap: KnowledgeSnapshot, created: str, updated: str) ->
         con.execute("PRAGMA synchronous = OFF")  # we fsync the finished file ourselves
         con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
         con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        con.executescript(_SCHEMA)
         con.execute("BEGIN")
-        for stmt in _SCHEMA.split(";"):
-            if stmt.strip():
-                con.execute(stmt)
         meta = {
             "format": FORMAT,
             "schema_version": str(SCHEMA_VERSION),

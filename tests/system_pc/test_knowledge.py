@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import sqlite3
 import subprocess
@@ -141,6 +142,32 @@ def test_readable_with_sqlite3_through_the_documented_schema(tmp_path: Path) -> 
         assert hist == [(0, 0.0), (100, 1.5), (200, None)]
     finally:
         con.close()
+
+
+@pytest.mark.skipif(shutil.which("sqlite3") is None, reason="no sqlite3 command-line tool")
+def test_sqlite3_cli_shows_the_commented_schema_and_the_values(tmp_path: Path) -> None:
+    snap = make_snapshot()
+    path = tmp_path / "kb.db"
+    save_knowledge(path, snap)
+    before = path.read_bytes()
+
+    def cli(*args: str) -> str:
+        return subprocess.run(
+            ["sqlite3", "-readonly", str(path), *args],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        ).stdout
+
+    schema = cli(".schema")
+    for table in ("meta", "situations", "qvalues", "arrays", "history"):
+        assert f"CREATE TABLE {table}" in schema
+    assert "-- number of TD updates of this value" in schema
+    value = cli("SELECT q FROM qvalues WHERE situation_id = 1 AND action = 2")
+    assert float(value) == pytest.approx(snap.q[1, 2], rel=1e-13)
+    assert cli("SELECT value FROM meta WHERE key = 'vehicle'").strip() == "van"
+    assert path.read_bytes() == before
 
 
 def test_snapshot_validation() -> None:
