@@ -25,3 +25,7 @@ class ConfigError(SystemPcError, ValueError):
 
 class LearningError(SystemPcError, ValueError):
     """A learning call with impossible input (non-finite reward, negative state, bad neighbours)."""
+
+
+class PerceptionInputError(SystemPcError, ValueError):
+    """An image perception cannot use (wrong size, dtype or channels, an undecodable JPEG)."""
