@@ -33,3 +33,7 @@ class RecordingError(BridgeError):
 
 class ZenohSessionError(BridgeError):
     """A zenoh session cannot be opened (listen endpoint in use, zenoh failed to start)."""
+
+
+class RunLogError(BridgeError):
+    """The rerun run log cannot be written, merged, verified or read back (bad path, damaged .rrd)."""
