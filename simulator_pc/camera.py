@@ -158,11 +158,20 @@ class Camera:
             self._colors = {k: luma(getattr(pal, k)) for k in ("sky", "grass", "asphalt", "mark")}
         else:
             self._colors = {k: getattr(pal, k) for k in ("sky", "grass", "asphalt", "mark")}
+        self._index_cache: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]] = {}
         self._horizon_row = int(np.clip(math.ceil(c.horizon_v_px), 0, c.height_px))
-        ss_shape = (c.height_px * _SS, c.width_px * _SS) + c.shape[2:]
-        self._background = np.empty(ss_shape, dtype=np.uint8)
-        for rows, key in ((slice(0, self._horizon_row * _SS), "sky"), (slice(self._horizon_row * _SS, None), "grass")):
-            self._background[rows] = self._colors[key] if c.channels == 3 else self._colors[key][0]
+        # Only the ground (rows from the horizon down) is filled at 2x and downsampled; the sky
+        # above is constant and copied from a template.
+        self._ground_v0 = self._horizon_row * _SS
+        ss_shape = ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS) + c.shape[2:]
+
+        def colour(key: str) -> Any:
+            return self._colors[key] if c.channels == 3 else self._colors[key][0]
+
+        self._ground = np.empty(ss_shape, dtype=np.uint8)
+        self._ground[:] = colour("grass")
+        self._sky = np.empty(c.shape, dtype=np.uint8)
+        self._sky[:] = colour("sky")
 
     # -- geometry ---------------------------------------------------------------------------
     def camera_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[float, float, float]:
@@ -235,7 +244,7 @@ class Camera:
         lim = 8 * _SS * max(c.width_px, c.height_px)
         # supersampled continuous coordinates, shifted onto OpenCV's fill convention
         u = np.clip((c.cx_px + self._f * xc / zc) * _SS - 0.5, -lim, lim)
-        v = np.clip((c.cy_px + self._f * yc / zc) * _SS - 0.5, -lim, lim)
+        v = np.clip((c.cy_px + self._f * yc / zc) * _SS - 0.5 - self._ground_v0, -lim, lim)
         pts = np.rint(np.stack([u, v], axis=2) * _SCALE).astype(np.int32)
         if keep is None:
             return list(pts)
@@ -266,30 +275,40 @@ class Camera:
         xc, yc, zc = self.world_to_camera(ring_c_x - d * ring_sn, ring_c_y + d * ring_cs, pose)
         return self._erode(xc, yc, zc, n)
 
+    def _ring_indices(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+        """Per ring vertex: previous and next vertex on its own side, and its partner across."""
+        cached = self._index_cache.get(n)
+        if cached is None:
+            i = np.arange(2 * n)
+            side_start = np.where(i < n, 0, n)
+            side_end = side_start + n - 1
+            cached = (np.maximum(i - 1, side_start), np.minimum(i + 1, side_end), 2 * n - 1 - i)
+            self._index_cache[n] = cached
+        return cached
+
     def _erode(self, xc: FloatArray, yc: FloatArray, zc: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Move every ring vertex ``_ERODE_PX`` pixels inwards in the image, along the normal.
 
         Each ring is side A (n vertices) then side B reversed. The image-space normal of a side
-        is taken from its projected tangent and oriented towards the other side; end vertices
-        also move along the tangent, so dashes shrink at their ends too. Moving (X, Y) by
-        (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
+        is taken from its projected tangent and oriented towards the other side; the end vertices
+        of a side also move along its tangent, so dashes shrink at their ends too. Moving (X, Y)
+        by (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
         """
+        prv, nxt, partner = self._ring_indices(n)
         z = np.maximum(zc, _NEAR_M)
         u, v = xc / z, yc / z  # normalised image coordinates (pixels / f)
-        a = np.stack([u[:, :n], v[:, :n]], axis=2)
-        b = np.stack([u[:, n:][:, ::-1], v[:, n:][:, ::-1]], axis=2)
-        shifts = []
-        for side, other in ((a, b), (b, a)):
-            tan = np.concatenate([side[:, 1:2] - side[:, :1], side[:, 2:] - side[:, :-2], side[:, -1:] - side[:, -2:-1]], axis=1)
-            tan /= np.maximum(np.sqrt(tan[..., :1] ** 2 + tan[..., 1:] ** 2), 1e-12)
-            nrm = np.stack([-tan[..., 1], tan[..., 0]], axis=2)
-            inward = np.sign(np.sum(nrm * (other - side), axis=2, keepdims=True))
-            shift = nrm * inward
-            shift[:, 0] += tan[:, 0]
-            shift[:, -1] -= tan[:, -1]
-            shifts.append(shift)
-        sh = np.concatenate([shifts[0], shifts[1][:, ::-1]], axis=1) * (_ERODE_PX / self._f)
-        return xc + sh[..., 0] * zc, yc + sh[..., 1] * zc, zc
+        tu, tv = u[:, nxt] - u[:, prv], v[:, nxt] - v[:, prv]
+        norm = np.maximum(np.hypot(tu, tv), 1e-12)
+        tu /= norm
+        tv /= norm
+        inward = np.sign(-tv * (u[:, partner] - u) + tu * (v[:, partner] - v))
+        du, dv = -tv * inward, tu * inward
+        ends = (0, n - 1, n, 2 * n - 1)
+        for idx, sign in zip(ends, (1.0, -1.0, 1.0, -1.0), strict=True):
+            du[:, idx] += sign * tu[:, idx]
+            dv[:, idx] += sign * tv[:, idx]
+        k = _ERODE_PX / self._f
+        return xc + du * (k * zc), yc + dv * (k * zc), zc
 
     # -- rendering --------------------------------------------------------------------------
     def render(
@@ -305,9 +324,9 @@ class Camera:
         s = s_hint + self._offsets
         if not road.closed:
             s = s[(s >= 0.0) & (s <= road.length_m)]
-        img = self._background.copy()
+        img = self._ground.copy()
         if len(s) < 2:
-            return self._downsample(img)
+            return self._compose(img)
         h = road.half_width_m
         left, centre, right = road.marks
         spec = road.mark_spec
@@ -334,13 +353,16 @@ class Camera:
         marks = [p for p in polys[1:] + dash_polys if p is not None]
         if marks:
             cv2.fillPoly(img, marks, col["mark"], lineType=cv2.LINE_8, shift=_SHIFT)
-        if self._horizon_row > 0:
-            img[: self._horizon_row * _SS] = self._background[: self._horizon_row * _SS]
-        return self._downsample(img)
+        return self._compose(img)
 
-    def _downsample(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    def _compose(self, ground: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Sky template on top, the area-averaged ground below the horizon row."""
         c = self.config
-        return np.asarray(cv2.resize(img, (c.width_px, c.height_px), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+        out = self._sky.copy()
+        hr = self._horizon_row
+        if hr < c.height_px:
+            out[hr:] = cv2.resize(ground, (c.width_px, c.height_px - hr), interpolation=cv2.INTER_AREA)
+        return out
 
     def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:
         """Where each mark's edges appear on the centre line of every image row."""

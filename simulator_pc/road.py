@@ -142,6 +142,11 @@ class Road:
         self.name = name
         self.start_s_m = float(start_s_m)
         self._tree = cKDTree(np.column_stack([self.x, self.y]))
+        spacing = np.diff(self.s)
+        if not np.allclose(spacing, spacing[0], rtol=1e-6, atol=1e-9):
+            raise ValueError("centreline samples must be equally spaced in s")
+        self._ds = float(spacing[0])
+        self._xl, self._yl, self._tl = self.x.tolist(), self.y.tolist(), self.theta.tolist()
 
     # -- geometry ---------------------------------------------------------------------------
     @property
@@ -231,9 +236,42 @@ class Road:
             return s[0], d[0]
         return s, d
 
+    def _sample(self, s: float) -> tuple[float, float, float]:
+        """Centreline (x, y, theta) at station s by linear interpolation, scalar and fast."""
+        s = s % self.length_m if self.closed else min(max(s, 0.0), self.length_m)
+        i = min(int(s / self._ds), len(self.s) - 2)
+        f = (s - self.s[i]) / self._ds
+        x0, y0, t0 = self._xl[i], self._yl[i], self._tl[i]
+        return (
+            x0 + f * (self._xl[i + 1] - x0),
+            y0 + f * (self._yl[i + 1] - y0),
+            t0 + f * (self._tl[i + 1] - t0),
+        )
+
+    def to_frenet_near(self, x: float, y: float, s_hint: float) -> tuple[float, float]:
+        """World -> Frenet for a point known to be near station ``s_hint`` (a tracked vehicle).
+
+        Three projections onto the local tangent from the hint; falls back to the global
+        search (`to_frenet`) when the point is far from where the hint says.
+        """
+        s = s_hint
+        for _ in range(3):
+            cx, cy, th = self._sample(s)
+            c, sn = math.cos(th), math.sin(th)
+            ds = (x - cx) * c + (y - cy) * sn
+            s += ds
+            if abs(ds) < 1e-7:
+                break
+        cx, cy, th = self._sample(s)
+        d = -(x - cx) * math.sin(th) + (y - cy) * math.cos(th)
+        if abs(s - s_hint) > 10.0 or abs(d) > 2.0 * self.width_m:
+            s2, d2 = self.to_frenet(x, y)
+            return float(s2), float(d2)
+        return float(self.wrap_s(s)), d
+
     def heading_error(self, s: float, yaw_rad: float) -> float:
         """Vehicle yaw minus road heading at s, wrapped to (-pi, pi]; positive = pointing left."""
-        e = yaw_rad - float(self.heading_at(s))
+        e = yaw_rad - self._sample(s)[2]
         return float(math.atan2(math.sin(e), math.cos(e)))
 
     def progress(self, s_from: float, s_to: float) -> float:

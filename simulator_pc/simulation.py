@@ -132,7 +132,7 @@ class Simulation:
         st = self.vehicle.state
         self.step_count += 1
         self.sim_time_s += self.config.dt_s
-        s_new, d_new = self.road.to_frenet(st.x_m, st.y_m)
+        s_new, d_new = self.road.to_frenet_near(st.x_m, st.y_m, self.s_m)
         self.distance_m += self.road.progress(self.s_m, float(s_new))
         self.s_m, self.d_m = float(s_new), float(d_new)
         self.section_completed = False
@@ -193,5 +193,5 @@ class Simulation:
             section_completed=self.section_completed,
             offroad=self.offroad,
             episode=self.episode,
-            curvature_1pm=float(self.road.curvature_at(self.s_m)),
+            curvature_1pm=float(np.interp(self.s_m, self.road.s, self.road.kappa)),
         )

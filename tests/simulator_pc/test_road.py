@@ -175,3 +175,14 @@ def test_missing_track_file(tmp_path: Path) -> None:
         load_track(tmp_path / "nope.toml")
     with pytest.raises(TrackFileError, match="unknown built-in track"):
         builtin_track("monaco")
+
+
+@settings(max_examples=200, deadline=None)
+@given(name=st.sampled_from(BUILTIN_TRACKS), s=st.floats(0.0, 1.0), d=st.floats(-4.0, 4.0), off=st.floats(-3.0, 3.0))
+def test_tracked_frenet_agrees_with_the_global_search(name: str, s: float, d: float, off: float) -> None:
+    road = TRACKS[name]
+    s_m = s * road.length_m * 0.999
+    x, y = road.to_world(s_m, d)
+    s_near, d_near = road.to_frenet_near(float(x), float(y), s_m + off)  # a hint a few metres off
+    assert abs(road.progress(s_m, s_near)) < 5e-3
+    assert d_near == pytest.approx(d, abs=5e-3)
