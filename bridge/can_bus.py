@@ -32,6 +32,7 @@ Interfaces:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import os
 import re
@@ -305,7 +306,8 @@ def open_bus(config: CanBusConfig) -> can.BusABC:
     """Open the configured bus; every failure becomes a :class:`CanBusError` saying why.
 
     A ``remote`` open is bounded by :data:`CONNECT_TIMEOUT_S` (a port that accepts but never
-    answers would otherwise hang forever); the connected socket is switched back to blocking.
+    answers would otherwise hang forever); the connected socket is switched back to blocking
+    and gets TCP_NODELAY.
     """
     kwargs = config.bus_kwargs()
     try:
@@ -320,6 +322,10 @@ def open_bus(config: CanBusConfig) -> can.BusABC:
             sock = getattr(bus, "socket", None)
             if isinstance(sock, socket.socket):
                 sock.settimeout(None)
+                # Steering frames are tiny and latency-bound: never let Nagle hold one back
+                # waiting for the ACK of the previous (the hub's side already sets this).
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             return bus
         return can.Bus(**kwargs)
     except Exception as exc:  # python-can and its plugins raise anything from OSError to AssertionError
