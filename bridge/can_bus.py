@@ -335,8 +335,8 @@ def open_bus(config: CanBusConfig) -> can.BusABC:
 def _explain(config: CanBusConfig, exc: Exception) -> str:
     if isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT:
         return (
-            "this kernel has no SocketCAN (AF_CAN) support; on this machine use the converter "
-            "box: --can-interface remote"
+            "this kernel has no SocketCAN (AF_CAN) support (it needs Linux with the can or "
+            "vcan module); without it use interface 'remote' and the converter box"
         )
     if isinstance(exc, OSError) and exc.errno == errno.ENODEV:
         return f"no network device {config.channel!r} (ip link add / ip link set up?)"

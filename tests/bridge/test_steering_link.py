@@ -8,6 +8,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from bridge.can_bus import CanBusConfig
 from bridge.can_codec import (
     STEERING_CMD_ID,
     NodeState,
@@ -15,6 +16,7 @@ from bridge.can_codec import (
     VehicleState,
     default_codec,
 )
+from bridge.converter_box import ConverterBox, ConverterBoxConfig
 from bridge.errors import CanBusError, CanMessageError
 from bridge.steering_link import (
     SteeringReceiver,
@@ -163,3 +165,45 @@ def test_closed_link_and_lost_bus_raise_can_bus_error(channel: str) -> None:
         pass
     with pytest.raises(CanBusError, match="closed"):
         tx.send(5, 1)
+
+
+# --------------------------------------------------------------------------- contract: every bus
+
+
+@pytest.fixture(params=["virtual", "remote"])
+def link_config(request: pytest.FixtureRequest) -> Iterator[CanBusConfig]:
+    """The same link contract over python-can's virtual bus and over a converter box hub."""
+    if request.param == "virtual":
+        yield CanBusConfig("virtual", f"contract-{uuid.uuid4().hex}")
+        return
+    box = ConverterBox(ConverterBoxConfig(port=0))
+    box.start()
+    try:
+        yield CanBusConfig("remote", box.url)
+    finally:
+        summary = box.stop()
+        assert summary["frames_failing_checks"] == {}
+
+
+def test_contract_commands_and_states_round_trip_in_order(link_config: CanBusConfig) -> None:
+    eps = Eps(0.4, 1e6, watchdog_s=30.0)
+    with (
+        SteeringSender.open(link_config) as tx,
+        SteeringReceiver.open(link_config, eps) as rx,
+        VehicleStateSender.open(link_config) as state_tx,
+        VehicleStateReceiver.open(link_config) as state_rx,
+    ):
+        states: list[VehicleState] = []
+        for seq in range(100):
+            tx.send(seq % 11, seq)
+            assert rx.wait_for_command(seq, timeout_s=10.0)
+            assert eps.last_command == SteeringCommand.from_index(seq % 11, seq, seq % 16)
+            state_tx.send(VehicleState(3.0, eps.target_steer_rad(), frame_seq=seq))
+            for _ in range(50):
+                got = state_rx.poll(0.2)
+                states += got
+                if got:
+                    break
+        assert [s.frame_seq for s in states] == list(range(100))
+        assert eps.stats.accepted == 100 and eps.stats.rejected_total == 0
+        assert state_rx.stats.rejected_total == 0 and state_rx.stats.lost == 0
