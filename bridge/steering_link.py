@@ -19,12 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import operator
 import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
 from types import TracebackType
-from typing import TYPE_CHECKING, Self
+from typing import TYPE_CHECKING, Self, SupportsIndex
 
 import can
 
@@ -169,15 +170,19 @@ class SteeringSender(_Endpoint):
         super().__init__(bus, owns_bus=owns_bus, codec=codec)
         self._started = time.monotonic()
 
-    def send(self, command_index: int, frame_seq: int) -> None:
+    def send(self, command_index: SupportsIndex, frame_seq: SupportsIndex) -> None:
         """Send the paper's command ``command_index`` (0 = sharp LEFT .. 10 = sharp RIGHT)
         answering video frame ``frame_seq`` (sent modulo 2**32).
 
         Raises CanMessageError for an index outside 0..10 or a negative frame_seq.
         """
-        if isinstance(command_index, bool) or not 0 <= command_index <= 10:
+        try:
+            index, seq = operator.index(command_index), operator.index(frame_seq)
+        except TypeError as exc:  # floats, None, ...; numpy integers are fine
+            raise CanMessageError(f"command index and frame_seq must be integers: {exc}") from exc
+        if isinstance(command_index, bool) or not 0 <= index <= 10:
             raise CanMessageError(f"steering command index must be 0..10, got {command_index!r}")
-        self._send(SteeringCommand.from_index(command_index, frame_seq))
+        self._send(SteeringCommand.from_index(index, seq))
 
     def send_request(self, request: float, frame_seq: int) -> None:
         """Send a continuous request u in [-1, +1] (positive = LEFT) without a command index."""

@@ -6,6 +6,7 @@ import uuid
 from collections.abc import Iterator
 
 import can
+import numpy as np
 import pytest
 
 from bridge.can_bus import CanBusConfig
@@ -142,12 +143,14 @@ def test_lockstep_wait_for_command(buses: tuple[can.BusABC, can.BusABC, can.BusA
 
 def test_sender_refuses_bad_commands(buses: tuple[can.BusABC, can.BusABC, can.BusABC]) -> None:
     tx = SteeringSender(buses[0])
-    for index in (-1, 11, True):
+    for index in (-1, 11, True, 2.0, None):
         with pytest.raises(CanMessageError):
-            tx.send(index, 1)
+            tx.send(index, 1)  # type: ignore[arg-type]
     with pytest.raises(CanMessageError):
         tx.send_request(1.2, 1)
     assert tx.frames_sent == 0
+    tx.send(np.int64(3), np.uint32(7))  # what an agent built on numpy hands over
+    assert tx.frames_sent == 1
 
 
 def test_closed_link_and_lost_bus_raise_can_bus_error(channel: str) -> None:
