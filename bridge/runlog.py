@@ -955,6 +955,8 @@ class RrdSummary:
     components: Mapping[str, tuple[str, ...]]
     static_entities: tuple[str, ...]
     has_footer: bool
+    views: tuple[tuple[str, str, str], ...] = ()
+    """(kind, name, origin) of every view in the blueprint store(s), e.g. ('2D', 'map', 'map')."""
 
     def rows_of(self, entity: str) -> int:
         """Rows logged to ``entity`` (with or without the leading ``/``); 0 if none."""
@@ -971,6 +973,7 @@ class RrdSummary:
             "application_ids": list(self.application_ids), "recording_ids": list(self.recording_ids),
             "blueprints": self.blueprints, "rows": dict(self.rows),
             "static_entities": list(self.static_entities), "has_footer": self.has_footer,
+            "views": [list(v) for v in self.views],
         }
 
 
@@ -982,6 +985,7 @@ def read_back(path: str | Path) -> RrdSummary:
     rows: dict[str, int] = {}
     comps: dict[str, set[str]] = {}
     static: set[str] = set()
+    views: set[tuple[str, str, str]] = set()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         try:
@@ -996,6 +1000,9 @@ def read_back(path: str | Path) -> RrdSummary:
                     comps.setdefault(entity, set()).update(n for n in names if ":" in n)
                     if chunk.is_static:
                         static.add(entity)
+            for store in blueprints:
+                for chunk in reader.stream(store=store):
+                    views.update(_views_of(chunk.to_record_batch()))
         except (RuntimeError, ValueError, OSError) as exc:
             raise RunLogError(f"read back {p}: not a readable rrd file: {exc}") from exc
     no_footer = any("footer" in str(w.message).lower() for w in caught)
@@ -1009,7 +1016,21 @@ def read_back(path: str | Path) -> RrdSummary:
         components={k: tuple(sorted(v)) for k, v in sorted(comps.items())},
         static_entities=tuple(sorted(static)),
         has_footer=not no_footer,
+        views=tuple(sorted(views)),
     )
+
+
+def _views_of(batch: Any) -> list[tuple[str, str, str]]:
+    names = batch.schema.names
+    cols = ("ViewBlueprint:class_identifier", "ViewBlueprint:display_name", "ViewBlueprint:space_origin")
+    if not all(c in names for c in cols):
+        return []
+    kinds, titles, origins = (batch.column(c).to_pylist() for c in cols)
+    out = []
+    for kind, title, origin in zip(kinds, titles, origins, strict=True):
+        if kind and origin:
+            out.append((str(kind[0]), str(title[0]) if title else "", str(origin[0])))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -106,6 +106,9 @@ def test_two_processes_form_one_recording_in_one_verified_rrd(run: dict[str, Any
     assert s.recording_ids == (run["rid"],)
     assert s.application_ids == ("rlsteer",)
     assert s.blueprints == 1  # sent by the system side
+    views = {(kind, origin) for kind, _, origin in s.views}
+    assert {("2D", E.CAMERA_NOISY), ("2D", "map"), ("TimeSeries", "learning"), ("TimeSeries", "driving"),
+            ("TimeSeries", E.LATENCY), ("Tensor", E.Q_TABLE), ("TextLog", "log"), ("BarChart", E.ACSD)} <= views
     assert "verified without error" in verify(run["merged"])
     for part in run["parts"]:  # each part is a complete rrd on its own
         verify(part)
@@ -399,8 +402,7 @@ def test_analytics_are_disabled_without_touching_the_users_config(tmp_path: Path
 
 
 def test_blueprint_and_road_edges() -> None:
-    bp = blueprint()
-    assert bp is not None
+    assert len(list(blueprint().root_container.contents)) == 3
     centre = np.column_stack([np.linspace(0, 10, 11), np.zeros(11)])
     left, right = road_edges(centre, 2.0)
     np.testing.assert_allclose(left[:, 1], 2.0)  # left of an eastward road is north (+y)
