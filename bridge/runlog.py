@@ -256,7 +256,8 @@ class RunLogConfig:
     exist. ``connect_url``: a live viewer's gRPC proxy. With neither, or ``enabled=False``, the
     :class:`RunLog` is a no-op. ``*_every_n`` are in frames (see the module docstring);
     ``batch_rows`` / ``batch_period_s`` bound how long scalars wait in the column buffer;
-    ``flush_timeout_s`` bounds closing (an unreachable viewer).
+    ``flush_timeout_s`` bounds closing (an unreachable viewer). ``role`` (``system`` or
+    ``simulator``, optional) says which side writes this part; it names the part in errors.
     """
 
     save_path: Path | None = None
@@ -270,8 +271,11 @@ class RunLogConfig:
     batch_period_s: float = 0.25
     flush_timeout_s: float = 10.0
     enabled: bool = True
+    role: Role | None = None
 
     def __post_init__(self) -> None:
+        if self.role is not None and self.role not in ROLES:
+            raise LinkConfigError(f"role: must be one of {ROLES} or unset, got {self.role!r}")
         if self.save_path is not None:
             path = Path(self.save_path)
             if path.suffix != ".rrd":
@@ -339,9 +343,10 @@ class RunLogConfig:
         group.add_argument("--no-rerun", action="store_true", help="log nothing to rerun")
 
     @classmethod
-    def from_args(cls, ns: argparse.Namespace) -> RunLogConfig:
+    def from_args(cls, ns: argparse.Namespace, role: Role | None = None) -> RunLogConfig:
         """The config from the options :meth:`add_arguments` added."""
         return cls(
+            role=role,
             save_path=ns.rerun_save,
             connect_url=ns.rerun_connect,
             recording_id=ns.rerun_recording_id or new_recording_id(),
@@ -366,16 +371,17 @@ class _Columns:
         self.values: list[Any] = []
 
 
-def _check_writable(path: Path) -> None:
+def _check_writable(path: Path, role: str | None) -> None:
+    what = f"{role} run log" if role else "run log"
     if not path.parent.is_dir():
-        raise RunLogError(f"run log {path}: folder {path.parent} does not exist")
+        raise RunLogError(f"{what} {path}: folder {path.parent} does not exist")
     if path.is_dir():
-        raise RunLogError(f"run log {path}: is a folder")
+        raise RunLogError(f"{what} {path}: is a folder")
     try:
         with open(path, "wb"):
             pass
     except OSError as exc:
-        raise RunLogError(f"run log {path}: cannot be written ({exc.strerror or exc})") from exc
+        raise RunLogError(f"{what} {path}: cannot be written ({exc.strerror or exc})") from exc
 
 
 class RunLog:
@@ -420,7 +426,7 @@ class RunLog:
             return
         sinks: list[Any] = []
         if config.save_path is not None:
-            _check_writable(config.save_path)
+            _check_writable(config.save_path, config.role)
             sinks.append(rr.FileSink(config.save_path))
         if config.connect_url is not None:
             sinks.append(rr.GrpcSink(config.connect_url))

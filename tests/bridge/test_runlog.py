@@ -59,15 +59,22 @@ def column(path: Path, entity: str, name: str) -> list[Any]:
         for chunk in reader.stream(store=store):
             if chunk.entity_path == "/" + entity:
                 batch = chunk.to_record_batch()
-                frames = batch.column("frame").to_pylist() if "frame" in batch.schema.names else [0] * batch.num_rows
+                frames = (
+                    batch.column("frame").to_pylist()
+                    if "frame" in batch.schema.names
+                    else [0] * batch.num_rows
+                )
                 rows += zip(frames, batch.column(name).to_pylist(), strict=True)
     return [v for _, v in sorted(rows, key=lambda r: r[0])]
 
 
 def spawn(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
-        [sys.executable, str(WORKER), *args], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE, text=True,
+        [sys.executable, str(WORKER), *args],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
 
 
@@ -87,7 +94,10 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
     run_path = tmp / "run.rrd"
     rid = new_recording_id()
     parts = [part_path(run_path, "system"), part_path(run_path, "simulator")]
-    procs = [spawn("system", str(parts[0]), rid, str(FRAMES)), spawn("simulator", str(parts[1]), rid, str(FRAMES))]
+    procs = [
+        spawn("system", str(parts[0]), rid, str(FRAMES)),
+        spawn("simulator", str(parts[1]), rid, str(FRAMES)),
+    ]
     try:
         outputs = [p.communicate(timeout=90) for p in procs]
     finally:
@@ -97,7 +107,13 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         assert p.returncode == 0, err[-2000:]
     stats = [json.loads(out.strip().splitlines()[-1]) for out, _ in outputs]
     merged = merge_parts(parts, run_path)
-    yield {"rid": rid, "parts": parts, "merged": merged, "stats": stats, "summary": read_back(merged)}
+    yield {
+        "rid": rid,
+        "parts": parts,
+        "merged": merged,
+        "stats": stats,
+        "summary": read_back(merged),
+    }
 
 
 def test_two_processes_form_one_recording_in_one_verified_rrd(run: dict[str, Any]) -> None:
@@ -107,8 +123,16 @@ def test_two_processes_form_one_recording_in_one_verified_rrd(run: dict[str, Any
     assert s.application_ids == ("rlsteer",)
     assert s.blueprints == 1  # sent by the system side
     views = {(kind, origin) for kind, _, origin in s.views}
-    assert {("2D", E.CAMERA_NOISY), ("2D", "map"), ("TimeSeries", "learning"), ("TimeSeries", "driving"),
-            ("TimeSeries", E.LATENCY), ("Tensor", E.Q_TABLE), ("TextLog", "log"), ("BarChart", E.ACSD)} <= views
+    assert {
+        ("2D", E.CAMERA_NOISY),
+        ("2D", "map"),
+        ("TimeSeries", "learning"),
+        ("TimeSeries", "driving"),
+        ("TimeSeries", E.LATENCY),
+        ("Tensor", E.Q_TABLE),
+        ("TextLog", "log"),
+        ("BarChart", E.ACSD),
+    } <= views
     assert "verified without error" in verify(run["merged"])
     for part in run["parts"]:  # each part is a complete rrd on its own
         verify(part)
@@ -117,8 +141,18 @@ def test_two_processes_form_one_recording_in_one_verified_rrd(run: dict[str, Any
 
 def test_read_back_shows_both_processes_entities(run: dict[str, Any]) -> None:
     s = run["summary"]
-    system = [E.CAMERA_NOISY, E.MARKS, E.ACSD, E.NEIGHBOURS, E.REWARD, E.TD_ERROR, E.ACTION,
-              E.Q_TABLE, f"{E.Q_TABLE}/counts", f"{E.LATENCY}/frame_to_command_ms"]
+    system = [
+        E.CAMERA_NOISY,
+        E.MARKS,
+        E.ACSD,
+        E.NEIGHBOURS,
+        E.REWARD,
+        E.TD_ERROR,
+        E.ACTION,
+        E.Q_TABLE,
+        f"{E.Q_TABLE}/counts",
+        f"{E.LATENCY}/frame_to_command_ms",
+    ]
     simulator = [E.CAMERA_RAW, E.ROAD, E.VEHICLE, E.LATERAL_ERROR, E.STEER]
     for entity in system + simulator + [E.CAN_LOG]:
         assert s.rows_of(entity) > 0, entity
@@ -133,8 +167,10 @@ def test_read_back_shows_both_processes_entities(run: dict[str, Any]) -> None:
     assert s.rows_of(E.VEHICLE) == FRAMES
     assert column(run["merged"], E.REWARD, "Scalars:scalars") == [[float(i)] for i in range(FRAMES)]
     assert column(run["merged"], E.REWARD, "frame") == list(range(FRAMES))
-    sim_ns = [int(v.value) if hasattr(v, "value") else int(v.total_seconds() * 1e9)
-              for v in column(run["merged"], E.LATERAL_ERROR, "sim_time")]
+    sim_ns = [
+        int(v.value) if hasattr(v, "value") else int(v.total_seconds() * 1e9)
+        for v in column(run["merged"], E.LATERAL_ERROR, "sim_time")
+    ]
     assert sim_ns == [round(i * 0.04 * 1e9) for i in range(FRAMES)]
     # text lines of both processes in one CAN log
     texts = column(run["merged"], E.CAN_LOG, "TextLog:text")
@@ -229,8 +265,8 @@ def test_close_twice_is_safe_and_logging_after_close_is_ignored(tmp_path: Path) 
 
 
 def test_missing_or_unwritable_save_path_is_a_clear_error(tmp_path: Path) -> None:
-    with pytest.raises(RunLogError, match="does not exist"):
-        RunLog(RunLogConfig(save_path=tmp_path / "no" / "such" / "run.rrd"))
+    with pytest.raises(RunLogError, match="system run log .* does not exist"):
+        RunLog(RunLogConfig(save_path=tmp_path / "no" / "such" / "run.rrd", role="system"))
     blocker = tmp_path / "a-file"
     blocker.write_text("x")
     with pytest.raises(RunLogError, match="does not exist|cannot be written"):
@@ -244,7 +280,9 @@ def test_missing_or_unwritable_save_path_is_a_clear_error(tmp_path: Path) -> Non
 
 def test_bad_values_are_counted_not_raised(tmp_path: Path) -> None:
     path = tmp_path / "bad.rrd"
-    with RunLog(RunLogConfig(save_path=path, image_every_n=1, chart_every_n=1, q_table_every_n=1)) as log:
+    with RunLog(
+        RunLogConfig(save_path=path, image_every_n=1, chart_every_n=1, q_table_every_n=1)
+    ) as log:
         log.set_frame(0)
         assert log.jpeg(E.CAMERA_NOISY, b"not a jpeg") is False
         assert log.marks(E.MARKS, [[1.0, 2.0]]) is False  # its image was not logged
@@ -273,6 +311,8 @@ def test_config_validation_and_cli_options(tmp_path: Path) -> None:
         RunLogConfig(connect_url="rerun+http://127.0.0.1:9876/")
     with pytest.raises(LinkConfigError, match="recording_id"):
         RunLogConfig(recording_id="has space")
+    with pytest.raises(LinkConfigError, match="role"):
+        RunLogConfig(role="converter")  # type: ignore[arg-type]
     assert RunLogConfig(connect_url="9877").connect_url == "rerun+http://127.0.0.1:9877/proxy"
     with pytest.raises(LinkConfigError, match="unknown field"):
         RunLogConfig.from_mapping({"image_every": 3})
@@ -280,10 +320,18 @@ def test_config_validation_and_cli_options(tmp_path: Path) -> None:
     assert cfg.save_path == tmp_path / "x.rrd" and cfg.image_every_n == 5 and cfg.active
     ap = argparse.ArgumentParser()
     RunLogConfig.add_arguments(ap)
-    ns = ap.parse_args(["--rerun-save", str(tmp_path / "p.system.rrd"), "--rerun-recording-id", "abc",
-                        "--rerun-image-every", "4"])
-    cfg = RunLogConfig.from_args(ns)
-    assert (cfg.recording_id, cfg.image_every_n, cfg.active) == ("abc", 4, True)
+    ns = ap.parse_args(
+        [
+            "--rerun-save",
+            str(tmp_path / "p.system.rrd"),
+            "--rerun-recording-id",
+            "abc",
+            "--rerun-image-every",
+            "4",
+        ]
+    )
+    cfg = RunLogConfig.from_args(ns, role="system")
+    assert (cfg.recording_id, cfg.image_every_n, cfg.active, cfg.role) == ("abc", 4, True, "system")
     assert not RunLogConfig.from_args(ap.parse_args(["--no-rerun", "--rerun-save", "x.rrd"])).active
     assert part_path(tmp_path / "run.rrd", "simulator") == tmp_path / "run.simulator.rrd"
     with pytest.raises(LinkConfigError):
@@ -330,7 +378,9 @@ def test_part_of_a_killed_process_still_merges(tmp_path: Path, run: dict[str, An
     assert s.rows_of(E.REWARD) == 120 and s.rows_of(E.CAMERA_RAW) == FRAMES // W.IMAGE_EVERY
 
 
-def test_summary_cli_prints_json_last(run: dict[str, Any], capsys: pytest.CaptureFixture[str]) -> None:
+def test_summary_cli_prints_json_last(
+    run: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["--json", "summary", str(run["merged"])]) == 0
     last = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert last["recording_ids"] == [run["rid"]] and last["rows"]["/" + E.REWARD] == FRAMES
@@ -349,7 +399,10 @@ def test_connect_streams_into_a_live_grpc_proxy(tmp_path: Path) -> None:
     port = _free_port()
     server = subprocess.Popen(
         [*rerun_cli(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
-        stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
         env={**rerun_cli_env(), "RUST_LOG": "info"},
     )
     try:
@@ -381,21 +434,38 @@ def test_analytics_are_disabled_without_touching_the_users_config(tmp_path: Path
     home.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("XDG_CONFIG_HOME", "CI")}
     env.update(HOME=str(home), TMPDIR=str(tmp_path), FORCE_RERUN_ANALYTICS="1")
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=60, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout.split()
     private, config = Path(out[0]), Path(out[1])
     assert private.parent == tmp_path and config == private / "rerun" / "analytics.json"
     assert json.loads(config.read_text())["analytics_enabled"] is False
     assert not (home / ".config").exists()  # the user's config is left alone
     # rerun itself reads that file and reports analytics off (CI unset, FORCE removed)
     plain = {k: v for k, v in env.items() if k != "FORCE_RERUN_ANALYTICS"}
-    shown = subprocess.run([*rerun_cli(), "analytics", "config"], env={**plain, "XDG_CONFIG_HOME": str(private)},
-                           capture_output=True, text=True, timeout=60)
+    shown = subprocess.run(
+        [*rerun_cli(), "analytics", "config"],
+        env={**plain, "XDG_CONFIG_HOME": str(private)},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert json.loads(shown.stdout)["analytics_enabled"] is False
     # a user config that already disables analytics is used as it is
     env["XDG_CONFIG_HOME"] = str(private)
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                         timeout=60, check=True).stdout.split()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout.split()
     assert out[0] == str(private)
     assert rerun_analytics_config_path({"XDG_CONFIG_HOME": "/x"}) == Path("/x/rerun/analytics.json")
     assert rerun_cli_env()["CI"] == "1"
