@@ -471,7 +471,11 @@ class RunLog:
             _logger.warning("run log flush: %s", exc)
 
     def close(self) -> None:
-        """Flush and finalise the part file (rrd footer). Safe to call twice."""
+        """Flush and finalise the part file (rrd footer). Safe to call twice.
+
+        With a ``connect_url`` whose viewer is unreachable rerun itself waits: about 6 s in
+        flush and 5 s in disconnect (rerun 0.41), then drops the live data; the file is complete.
+        """
         if self._closed:
             return
         self._closed = True
