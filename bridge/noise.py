@@ -436,8 +436,9 @@ def _gaussian_ksize(sigma: float) -> int:
     return max(3, 2 * math.ceil(3.0 * sigma) + 1)
 
 
-_TAYLOR_MAX_SHIFT_PX = 1.0
-"""Largest per-line shift done by the first-order expansion; larger ones are resampled."""
+_INTERP_MAX_SHIFT_PX = 1.0
+"""Per-line shifts up to this size are done as a two-tap linear interpolation with the
+neighbouring pixel (exactly what resampling does for them, at a fraction of the cost)."""
 
 
 def _convert(src: np.ndarray, dst: np.ndarray) -> None:
@@ -448,13 +449,27 @@ def _convert(src: np.ndarray, dst: np.ndarray) -> None:
         np.copyto(dst, src)
 
 
-def _blur_visible(sigma: float) -> bool:
-    """False when a sampled Gaussian of ``sigma`` is the identity at 8-bit precision.
+def _lowpass(sigma: float) -> tuple[int, float] | None:
+    """``(ksize, sigma)`` for cv2.GaussianBlur realising a Gaussian low-pass of ``sigma`` [px].
 
-    A 3-tap kernel's side weight is exp(-1 / (2 sigma^2)); below 1/512 it cannot change a uint8
-    pixel, so the filter is skipped (at 320 px a 5 MHz luma is above the capture's Nyquist).
+    From sigma 0.8 up the sampled Gaussian kernel is accurate. Narrower ones sample badly (a
+    sampled sigma of 0.3 is the identity although its response at Nyquist is 0.8), so a 3-tap
+    kernel [a, 1-2a, a] is matched to the continuous response at the -3 dB frequency, or at
+    Nyquist when that lies beyond it, and returned as the sigma whose sampled 3-tap kernel is
+    exactly that one. None when no uint8 pixel could change (a < 1/512).
     """
-    return sigma > 0 and math.exp(-1.0 / (2.0 * sigma * sigma)) >= 1.0 / 512.0
+    if sigma <= 0:
+        return None
+    if sigma >= 0.8:
+        return _gaussian_ksize(sigma), sigma
+    f_c = math.sqrt(math.log(2) / 4) / (math.pi * sigma)  # -3 dB point [cycles/px]
+    omega = min(2 * math.pi * f_c, math.pi)
+    target = math.exp(-0.5 * (sigma * omega) ** 2)
+    a = (1 - target) / (2 * (1 - math.cos(omega)))
+    if a < 1.0 / 512.0:
+        return None
+    ratio = a / (1 - 2 * a)  # side/centre weight of the sampled kernel = exp(-1 / (2 s^2))
+    return 3, math.sqrt(-1.0 / (2.0 * math.log(ratio)))
 
 
 class _Buffers:
@@ -473,6 +488,7 @@ class _Buffers:
         self.map_x = np.empty((h, w), f32)
         self.yf = np.empty((h, w), f32)
         self.grad = np.empty((h, w), f32)
+        self.fdiff = np.zeros((h, w + 1), f32)
         self.chroma = np.empty((h, w, 2), np.int16)
 
 
@@ -706,7 +722,7 @@ class AnalogLink:
             ycc = cv2.cvtColor(image, cv2.COLOR_BGR2YCrCb, dst=buf.ycc)
 
         # --- geometry: perspective + time-base error + tear in one resampling pass
-        taylor_shift: np.ndarray | None = None
+        interp_shift: np.ndarray | None = None
         if cfg.perspective_frac > 0 or tear_row >= 0:
             if cfg.perspective_frac > 0:
                 eff |= Effect.PERSPECTIVE
@@ -735,10 +751,10 @@ class AnalogLink:
         else:
             luma = cv2.extractChannel(ycc, 0, dst=buf.luma) if ycc is not None else image
             if shift is not None:
-                if float(np.max(np.abs(shift))) <= _TAYLOR_MAX_SHIFT_PX:
-                    # Sub-pixel time-base error: Y(x+s) = Y(x) + s dY/dx + O(s^2) on a
-                    # band-limited line, a fraction of the cost of resampling (done below).
-                    taylor_shift = shift
+                if float(np.max(np.abs(shift))) <= _INTERP_MAX_SHIFT_PX:
+                    # Sub-pixel time-base error, done below as a per-line two-tap filter
+                    # (it commutes with the horizontal band limit).
+                    interp_shift = shift
                 else:
                     np.add(cache.plain_x, shift[:, None], out=buf.map_x)
                     luma = cv2.remap(
@@ -754,9 +770,9 @@ class AnalogLink:
         if cfg.optical_blur_frac > 0:
             luma = cv2.GaussianBlur(luma, (0, 0), cfg.optical_blur_frac * w, dst=buf.luma_blur)
             eff |= Effect.OPTICAL_BLUR
-        sl = cfg.luma_sigma_px(w)
-        if _blur_visible(sl):
-            luma = cv2.GaussianBlur(luma, (_gaussian_ksize(sl), 1), sl, dst=buf.luma_band)
+        lp = _lowpass(cfg.luma_sigma_px(w))
+        if lp is not None:
+            luma = cv2.GaussianBlur(luma, (lp[0], 1), lp[1], dst=buf.luma_band)
             eff |= Effect.LUMA_BANDLIMIT
 
         # --- photometry + additive noise; cv2.addWeighted does gain, offset, noise, rounding
@@ -766,9 +782,18 @@ class AnalogLink:
             noise = cache.luma_bank[noise_off : noise_off + h * w].reshape(h, w)
         sigma = cfg.noise_sigma_levels
         grad = None
-        if taylor_shift is not None:
-            grad = cv2.Sobel(luma, cv2.CV_32F, 1, 0, dst=buf.grad, ksize=1, scale=0.5)
-            np.multiply(grad, taylor_shift[:, None], out=grad)
+        if interp_shift is not None:
+            # Y(x + s) for |s| <= 1 is Y(x) + s (Y(x+1) - Y(x)) when s >= 0 and
+            # Y(x) + s (Y(x) - Y(x-1)) when s < 0: linear interpolation, as cv2.remap does.
+            # fdiff[:, x + 1] = Y(x+1) - Y(x); its border columns stay 0 (replicated edges).
+            fdiff = buf.fdiff
+            np.subtract(luma[:, 1:], luma[:, :-1], out=fdiff[:, 1:w], dtype=np.float32)
+            grad = buf.grad
+            np.copyto(grad, fdiff[:, 1:])
+            back = interp_shift < 0
+            if back.any():
+                grad[back] = fdiff[back, :-1]
+            np.multiply(grad, interp_shift[:, None], out=grad)
         if cache.static_gain is None and row_gain is None:
             if grad is None:
                 if noise is not None:
@@ -780,7 +805,7 @@ class AnalogLink:
                         luma, gain, luma, 0.0, offset, dst=buf.luma_out, dtype=cv2.CV_8U
                     )
             else:
-                # gain * (Y + s dY/dx) + sigma * n + offset
+                # gain * Y(x + s) + sigma * n + offset
                 if noise is not None:
                     cv2.scaleAdd(noise, sigma / gain, grad, dst=grad)
                 luma = cv2.addWeighted(
@@ -807,9 +832,9 @@ class AnalogLink:
 
         # --- chroma bandwidth + chroma noise, then put the luma back
         if ycc is not None:
-            sc = cfg.chroma_sigma_px(w)
-            if _blur_visible(sc):
-                ycc = cv2.GaussianBlur(ycc, (_gaussian_ksize(sc), 1), sc, dst=buf.ycc_blur)
+            lp = _lowpass(cfg.chroma_sigma_px(w))
+            if lp is not None:
+                ycc = cv2.GaussianBlur(ycc, (lp[0], 1), lp[1], dst=buf.ycc_blur)
                 eff |= Effect.CHROMA_BLEED
             if cache.chroma_bank is not None:
                 cn = cache.chroma_bank[chroma_off : chroma_off + h * w].reshape(h, w, 2)
