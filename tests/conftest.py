@@ -2,20 +2,32 @@
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 from collections.abc import Iterator
 
 import pytest
 
-# Rerun reads its analytics switch from $XDG_CONFIG_HOME/rerun/config.toml: point it at a
-# private folder with analytics disabled before anything imports rerun.
+# Rerun 0.41 reads its analytics switch from $XDG_CONFIG_HOME/rerun/analytics.json and turns
+# analytics off when CI is set: point it at a private folder with analytics disabled before
+# anything imports rerun, and set CI for every child process too.
 _XDG = tempfile.mkdtemp(prefix="rlsteer-xdg-")
 os.makedirs(os.path.join(_XDG, "rerun"), exist_ok=True)
-with open(os.path.join(_XDG, "rerun", "config.toml"), "w", encoding="utf-8") as fh:
-    fh.write("[analytics]\nenabled = false\n")
+with open(os.path.join(_XDG, "rerun", "analytics.json"), "w", encoding="utf-8") as fh:
+    json.dump(
+        {
+            "analytics_id": "00000000-0000-0000-0000-000000000000",
+            "analytics_enabled": False,
+            "metadata": {},
+            "config_file_path": os.path.join(_XDG, "rerun", "analytics.json"),
+            "data_dir_path": os.path.join(_XDG, "rerun-data"),
+        },
+        fh,
+    )
 os.environ["XDG_CONFIG_HOME"] = _XDG
-os.environ["RERUN_ANALYTICS"] = "0"
+os.environ.setdefault("CI", "1")
+os.environ.pop("FORCE_RERUN_ANALYTICS", None)
 os.environ.setdefault("RUST_LOG", "error")
 
 
