@@ -136,6 +136,7 @@ class SeqCode:
 
     def __init__(self, layout: SeqCodeLayout = DEFAULT_LAYOUT) -> None:
         self.layout = layout
+        self._geometry_cache: dict[tuple[int, int, int, int], _FieldGeometry] = {}
 
     # ----------------------------------------------------------------------------- geometry
     def _cell_edges_x(self, w: int) -> np.ndarray:
@@ -213,19 +214,20 @@ class SeqCode:
             return results[0] if is_newer(results[0], results[1]) else results[1]
         return results[0]
 
-    def _decode_field(self, field: np.ndarray, first_row: int, h: int, w: int) -> int | None:
-        """Decode one field: ``field`` row i is image row ``first_row + 2 i``."""
+    def _geometry(self, h: int, w: int, first_row: int, n_rows_f: int) -> _FieldGeometry:
+        """Sampling windows of every alignment candidate; depends only on the image size."""
+        key = (h, w, first_row, n_rows_f)
+        geo = self._geometry_cache.get(key)
+        if geo is not None:
+            return geo
         lay = self.layout
-        integral = cv2.integral(field, sdepth=cv2.CV_64F)
-        n_rows_f = field.shape[0]
         edges = self._cell_edges_x(w)
         centres = (edges[:-1] + edges[1:]) / 2.0
         cell_w = edges[1] - edges[0]
         mid = (edges[0] + edges[-1]) / 2.0
         # horizontal alignment candidates: offset x scale about the code's middle
         dx_max = lay.search_dx_frac * w
-        step = max(cell_w / 8.0, 0.5)
-        dxs = np.arange(-dx_max, dx_max + 1e-9, step)
+        dxs = np.arange(-dx_max, dx_max + 1e-9, max(cell_w / 8.0, 0.5))
         scales = 1.0 + np.linspace(-lay.search_scale_rel, lay.search_scale_rel, 5)
         cx = (mid + (centres[None, None, :] - mid) * scales[None, :, None]) + dxs[:, None, None]
         cx = cx.reshape(-1, centres.size)  # (N, cells)
@@ -234,40 +236,54 @@ class SeqCode:
         x0 = np.clip(np.rint(cx - half), 0, w).astype(np.intp)
         x1 = np.clip(np.rint(cx + half), 0, w).astype(np.intp)
         x1 = np.maximum(x1, x0 + 1).clip(max=w)
+        inv_width = 1.0 / (x1 - x0)
         dy_max = lay.search_dy_frac * h
         dys = np.arange(-np.ceil(dy_max), np.ceil(dy_max) + 1, 1.0)
-        bits_all = []
+        rows = []
         for r in range(lay.rows):
             y_top = self._row_top_y(h, r)
             rh = lay.row_height_frac * h
-            ya = y_top + 0.2 * rh + dys
-            yb = y_top + 0.8 * rh + dys
-            # image rows -> field rows (row first_row + 2 i is field row i)
-            fa = np.clip(np.ceil((ya - first_row) / 2.0), 0, n_rows_f).astype(np.intp)
-            fb = np.clip(np.floor((yb - first_row) / 2.0) + 1, 0, n_rows_f).astype(np.intp)
+            # the inner 60 % of the row, in field rows (image row first_row + 2 i = field row i)
+            fa = np.ceil((y_top + 0.2 * rh + dys - first_row) / 2.0)
+            fb = np.floor((y_top + 0.8 * rh + dys - first_row) / 2.0) + 1
+            fa = np.clip(fa, 0, n_rows_f).astype(np.intp)
+            fb = np.clip(fb, 0, n_rows_f).astype(np.intp)
             ok = fb > fa
-            if not np.any(ok):
+            rows.append((fa[ok], fb[ok], 1.0 / (fb[ok] - fa[ok])))
+        geo = _FieldGeometry(x0=x0, x1=x1, inv_width=inv_width, rows=rows)
+        self._geometry_cache[key] = geo
+        return geo
+
+    def _decode_field(self, field: np.ndarray, first_row: int, h: int, w: int) -> int | None:
+        """Decode one field: ``field`` row i is image row ``first_row + 2 i``."""
+        lay = self.layout
+        integral = cv2.integral(field, sdepth=cv2.CV_64F)
+        geo = self._geometry(h, w, first_row, field.shape[0])
+        bits_all = []
+        for fa, fb, inv_rows in geo.rows:
+            if fa.size == 0:
                 return None
-            fa, fb = fa[ok], fb[ok]
-            area = (fb - fa)[:, None, None] * (x1 - x0)[None, :, :]
-            sums = (
-                integral[fb][:, x1]
-                - integral[fa][:, x1]
-                - integral[fb][:, x0]
-                + integral[fa][:, x0]
-            )
-            means = sums / area  # (M, N, cells)
+            # column sums over each candidate row window, then cell sums from them
+            cols = (integral[fb] - integral[fa]) * inv_rows[:, None]  # (M, W + 1)
+            means = (cols[:, geo.x1] - cols[:, geo.x0]) * geo.inv_width  # (M, N, cells)
             diff = means[..., 0::2] - means[..., 1::2]  # (M, N, bits)
             score = np.abs(diff).sum(axis=-1)
             m, n = np.unravel_index(int(np.argmax(score)), score.shape)
             d = diff[m, n]
-            mag = np.abs(d)
-            if float(np.median(mag)) < lay.min_contrast_levels:
-                return None
-            if float(mag.min()) < 0.25 * float(np.median(mag)):
+            mag = np.sort(np.abs(d))
+            median = 0.5 * float(mag[(mag.size - 1) // 2] + mag[mag.size // 2])
+            if median < lay.min_contrast_levels or float(mag[0]) < 0.25 * median:
                 return None
             bits_all.append(d > 0)
         return _from_bits(np.concatenate(bits_all))
+
+
+@dataclass(frozen=True)
+class _FieldGeometry:
+    x0: np.ndarray  # (N, cells) left edge of each cell's sampling window, per x candidate
+    x1: np.ndarray
+    inv_width: np.ndarray
+    rows: list[tuple[np.ndarray, np.ndarray, np.ndarray]]  # per code row: fa, fb, 1/(fb-fa)
 
 
 _DEFAULT = SeqCode()

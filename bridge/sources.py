@@ -36,6 +36,7 @@ import stat
 import struct
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -85,7 +86,7 @@ class FrameSource(abc.ABC):
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def frames(self, timeout_s: float = 1.0) -> Any:
+    def frames(self, timeout_s: float = 1.0) -> Iterator[Frame]:
         """Iterate frames until the source ends or ``timeout_s`` passes without one."""
         while True:
             frame = self.read(timeout_s)

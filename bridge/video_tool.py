@@ -70,11 +70,23 @@ def road_pattern(width: int, height: int, t: float) -> np.ndarray:
 
 
 class _Stop:
+    """SIGTERM/SIGINT ask the loop to finish (and print its summary); handlers restored after."""
+
     def __init__(self) -> None:
         self.requested = False
+        self._previous: dict[int, Any] = {}
 
     def __call__(self, signum: int, frame: FrameType | None) -> None:
         self.requested = True
+
+    def __enter__(self) -> _Stop:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            self._previous[sig] = signal.signal(sig, self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -102,13 +114,15 @@ def _summary_line(summary: dict[str, Any], as_json: bool) -> None:
 
 # --------------------------------------------------------------------------------- publish
 def _publish(args: argparse.Namespace) -> int:
+    with _Stop() as stop:
+        return _publish_loop(args, stop)
+
+
+def _publish_loop(args: argparse.Namespace, stop: _Stop) -> int:
     width, height = args.size
     zcfg = ZenohConfig.from_args(args, default=ZenohConfig.listener())
     noise_cfg = NoiseConfig.preset(args.preset)
     link = AnalogLink(noise_cfg, np.random.default_rng(args.seed))
-    stop = _Stop()
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
     flags = FrameFlags.SEQ_STAMPED if args.stamp_seq else FrameFlags.NONE
     code = seqcode.SeqCode()
 
@@ -201,10 +215,12 @@ def _us(seconds: float | None) -> float | None:
 
 # --------------------------------------------------------------------------------- subscribe
 def _subscribe(args: argparse.Namespace) -> int:
+    with _Stop() as stop:
+        return _subscribe_loop(args, stop)
+
+
+def _subscribe_loop(args: argparse.Namespace, stop: _Stop) -> int:
     zcfg = ZenohConfig.from_args(args, default=ZenohConfig.connector())
-    stop = _Stop()
-    signal.signal(signal.SIGTERM, stop)
-    signal.signal(signal.SIGINT, stop)
     source = open_frame_source(args.source, vehicle_id=args.vehicle, zenoh=zcfg)
     recorder = Recorder(args.record) if args.record else None
     code = seqcode.SeqCode()
@@ -224,7 +240,15 @@ def _subscribe(args: argparse.Namespace) -> int:
             stats = source.stats
             if decoded >= args.frames and stats.restarts >= args.min_restarts:
                 break
+            if args.until_seq is not None and (stats.last_seq or -1) >= args.until_seq:
+                break
             if source.at_end:
+                break
+            if (
+                args.idle_timeout > 0
+                and t_last is not None
+                and time.monotonic() - t_last > args.idle_timeout
+            ):
                 break
             remaining = deadline - time.monotonic()
             if remaining <= 0:
@@ -266,6 +290,7 @@ def _subscribe(args: argparse.Namespace) -> int:
         "first_seq": first_seq,
         "last_seq": last_seq,
         "fps": round((decoded - 1) / active, 1) if active > 0 else None,
+        "received_fps": round(stats.received / active, 1) if active > 0 else None,
         "latency_us_p50": _round(_pct(latency_us, 50)),
         "latency_us_p99": _round(_pct(latency_us, 99)),
         "latency_us_max": _round(max(latency_us) if latency_us else None),
@@ -344,6 +369,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frames", type=int, default=100, help="stop after this many frames")
     s.add_argument("--min-restarts", type=int, default=0, help="... and this many restarts")
     s.add_argument("--timeout", type=float, default=30.0, help="give up after S seconds")
+    s.add_argument(
+        "--until-seq", type=int, default=None, metavar="SEQ",
+        help="stop once a frame numbered SEQ or later has arrived",
+    )  # fmt: skip
+    s.add_argument(
+        "--idle-timeout", type=float, default=0.0, metavar="S",
+        help="stop when no frame came for S seconds after the first (0: never)",
+    )  # fmt: skip
     s.add_argument("--record", default=None, metavar="PATH", help="record the frames")
     s.add_argument("--check", action="store_true", help="verify headers and pixel codes")
     s.add_argument("--expect-size", type=_size, default=None, metavar="WxH")

@@ -221,6 +221,11 @@ class ZenohConfig:
             action="store_true",
             help="allow non-loopback addresses (two-host set-ups)",
         )
+        group.add_argument(
+            "--zenoh-shared-memory",
+            action="store_true",
+            help="let zenoh pass large payloads through shared memory on one host",
+        )
 
     @classmethod
     def from_args(cls, ns: argparse.Namespace, default: ZenohConfig | None = None) -> ZenohConfig:
@@ -234,6 +239,8 @@ class ZenohConfig:
             changes["mode"] = ns.zenoh_mode
         if ns.zenoh_allow_remote:
             changes["allow_remote"] = True
+        if getattr(ns, "zenoh_shared_memory", False):
+            changes["shared_memory"] = True
         return replace(base, **changes) if changes else base
 
     # ----------------------------------------------------------------------------- zenoh side

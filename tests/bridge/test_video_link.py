@@ -378,3 +378,42 @@ def test_publish_image_helper(sessions: tuple[zenoh.Session, zenoh.Session]) -> 
         assert frame is not None and frame.header.seq == 5 and len(header) == 76
         assert np.abs(frame.image.astype(int) - img).mean() < 4
         assert pub.published == 1
+
+
+# ------------------------------------------------------------------------------ the CLI
+def test_tool_reports_a_missing_device_in_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    from bridge.video_tool import main
+
+    assert main(["subscribe", "--source", "v4l2:///dev/video99", "--frames", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: /dev/video99: no such capture device"]
+
+
+def test_tool_bad_endpoint_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> None:
+    from bridge.video_tool import main
+
+    assert main(["publish", "--zenoh-listen", "tcp/0.0.0.0:7447", "--count", "1"]) == 2
+    assert "wildcard" in capsys.readouterr().err
+
+
+def test_tool_reads_a_file_source_and_prints_json(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import cv2
+
+    from bridge.video_tool import main
+
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), SeqCode().stamp(road_pattern(320, 240, i), 40 + i))
+    assert main(["subscribe", "--source", f"file://{tmp_path}", "--frames", "3", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["frames"] == 3 and (summary["first_seq"], summary["last_seq"]) == (40, 42)
+    assert summary["latency_us_p50"] is None  # analog frames carry no send time
+
+
+def test_tool_help() -> None:
+    from bridge.video_tool import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0

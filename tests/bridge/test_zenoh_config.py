@@ -168,3 +168,14 @@ def test_listen_port_in_use_is_a_clear_error() -> None:
         port = s.getsockname()[1]
         with pytest.raises(ZenohSessionError, match=f"127.0.0.1:{port}"):
             open_session(ZenohConfig.listener(port))
+
+
+def test_key_expressions() -> None:
+    from bridge import keys
+
+    assert keys.camera() == "rlsteer/ego/camera/jpeg"
+    assert keys.camera("car-2") == "rlsteer/car-2/camera/jpeg"
+    assert keys.telemetry("ego") == "rlsteer/ego/telemetry"
+    for bad in ("", "a/b", "*", "ego$", "x" * 65, "with space"):
+        with pytest.raises(LinkConfigError):
+            keys.camera(bad)

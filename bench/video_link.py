@@ -1,0 +1,303 @@
+"""Benchmark of the video link: noise + encode cost, and two real processes over zenoh on loopback.
+
+    python bench/video_link.py            # full run (about a minute)
+    python bench/video_link.py --quick    # fewer frames
+    python bench/video_link.py --json     # machine-readable summary as the last line
+
+Prints:
+
+1. the cost per frame of the noise model and of JPEG encoding, in this process, for every preset
+   at 320x240 and 640x480 (p50/p99 over the frames);
+2. two processes (``python -m bridge.video_tool publish`` and ``subscribe``) exchanging frames at
+   25 fps and at the highest rate, at both sizes: one-way latency send -> decoded p50/p99 (wall
+   clock of one host), frames/s sent/received/decoded, drops and gaps as counted by the receiver.
+   At 25 fps the publisher renders, adds noise and encodes every frame live; at the highest rate
+   it cycles 50 pre-encoded noisy frames with fresh headers so the link, not the encoder, is
+   measured;
+3. the zenoh QoS sweep behind the defaults of `bridge.video` (priority, express, shared memory) at
+   320x240, 25 fps and highest rate.
+
+Targets (issue 3), at 320x240 with the ``svideo`` preset: noise + encode <= 1 ms a frame; latency
+p99 <= 3 ms at 25 fps; >= 1,000 frames/s at the highest rate, drops counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bridge.frame import encode_jpeg  # noqa: E402
+from bridge.noise import PRESET_ORDER, AnalogLink  # noqa: E402
+from bridge.seqcode import SeqCode  # noqa: E402
+from bridge.video_tool import road_pattern  # noqa: E402
+from bridge.zenoh_config import free_tcp_port  # noqa: E402
+
+SIZES = ((320, 240), (640, 480))
+
+
+def _pct(values: list[float], q: float) -> float:
+    return float(np.percentile(values, q))
+
+
+# --------------------------------------------------------------------------------- noise cost
+def noise_cost(frames_per_case: int) -> list[dict[str, Any]]:
+    rows = []
+    for w, h in SIZES:
+        pictures = [road_pattern(w, h, i * 0.04) for i in range(25)]
+        n = frames_per_case if w == 320 else max(50, frames_per_case // 2)
+        for preset in PRESET_ORDER:
+            link = AnalogLink.from_seed(preset, 1)
+            for p in pictures[:3]:  # warm the per-size caches
+                encode_jpeg(link.apply(p)[0])
+            noise_s, enc_s, both_s = [], [], []
+            for i in range(n):
+                t0 = time.perf_counter()
+                noisy, _ = link.apply(pictures[i % len(pictures)])
+                t1 = time.perf_counter()
+                encode_jpeg(noisy, 85)
+                t2 = time.perf_counter()
+                noise_s.append(t1 - t0)
+                enc_s.append(t2 - t1)
+                both_s.append(t2 - t0)
+            code = SeqCode()
+            decode_s = []
+            for i in range(min(n, 100)):
+                noisy, _ = link.apply(code.stamp(pictures[i % len(pictures)].copy(), i))
+                t0 = time.perf_counter()
+                code.decode(noisy)
+                decode_s.append(time.perf_counter() - t0)
+            rows.append(
+                {
+                    "size": f"{w}x{h}",
+                    "preset": preset,
+                    "seqcode_decode_us_p50": _pct(decode_s, 50) * 1e6,
+                    "frames": n,
+                    "noise_us_p50": _pct(noise_s, 50) * 1e6,
+                    "noise_us_p99": _pct(noise_s, 99) * 1e6,
+                    "encode_us_p50": _pct(enc_s, 50) * 1e6,
+                    "encode_us_p99": _pct(enc_s, 99) * 1e6,
+                    "noise_encode_us_p50": _pct(both_s, 50) * 1e6,
+                    "noise_encode_us_p99": _pct(both_s, 99) * 1e6,
+                }
+            )
+    return rows
+
+
+# --------------------------------------------------------------------------------- processes
+class _Proc:
+    def __init__(self, *args: str) -> None:
+        env = dict(os.environ, RUST_LOG="error")
+        self.argv = [sys.executable, "-m", "bridge.video_tool", *args]
+        self.proc = subprocess.Popen(
+            self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+        self.lines: list[str] = []
+
+    def wait_line(self, prefix: str, timeout_s: float) -> None:
+        """Read stdout until a line starts with ``prefix`` (bounded by ``timeout_s``)."""
+        import selectors
+
+        assert self.proc.stdout is not None
+        sel = selectors.DefaultSelector()
+        sel.register(self.proc.stdout, selectors.EVENT_READ)
+        deadline = time.monotonic() + timeout_s
+        try:
+            while time.monotonic() < deadline:
+                if not sel.select(timeout=max(0.0, deadline - time.monotonic())):
+                    continue
+                line = self.proc.stdout.readline()
+                if not line:
+                    raise RuntimeError(f"{self.argv} exited: {self.proc.stderr.read()}")  # type: ignore[union-attr]
+                self.lines.append(line.rstrip("\n"))
+                if line.startswith(prefix):
+                    return
+        finally:
+            sel.close()
+        raise RuntimeError(f"no {prefix!r} from {self.argv} within {timeout_s} s")
+
+    def finish(self, timeout_s: float) -> dict[str, Any]:
+        out, err = self.proc.communicate(timeout=timeout_s)
+        self.lines.extend(out.splitlines())
+        if not self.lines:
+            raise RuntimeError(f"{self.argv}: no output; stderr: {err}")
+        return json.loads(self.lines[-1])
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def run_pair(
+    *,
+    size: tuple[int, int],
+    fps: float,
+    count: int,
+    pregenerate: int = 0,
+    priority: str = "data_high",
+    express: bool = True,
+    shared_memory: bool = False,
+    preset: str = "svideo",
+) -> dict[str, Any]:
+    """One subscriber and one publisher process; returns their merged summaries."""
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    shm = ["--zenoh-shared-memory"] if shared_memory else []
+    sub = _Proc(
+        "subscribe", "--zenoh-listen", endpoint, *shm, "--frames", str(10**9),
+        "--until-seq", str(count - 1), "--idle-timeout", "3", "--timeout", "300", "--json",
+    )  # fmt: skip
+    pub: _Proc | None = None
+    try:
+        sub.wait_line("READY", 30)
+        args = [
+            "publish", "--zenoh-connect", endpoint, *shm, "--size", f"{size[0]}x{size[1]}",
+            "--fps", str(fps), "--count", str(count), "--preset", preset,
+            "--priority", priority, "--wait-subscriber", "30", "--json",
+        ]  # fmt: skip
+        if not express:
+            args.append("--no-express")
+        if pregenerate:
+            args += ["--pregenerate", str(pregenerate)]
+        pub = _Proc(*args)
+        p = pub.finish(300)
+        s = sub.finish(60)
+    finally:
+        sub.kill()
+        if pub is not None:
+            pub.kill()
+    st = s["stats"]
+    return {
+        "size": f"{size[0]}x{size[1]}",
+        "fps_target": "max" if fps == 0 else fps,
+        "priority": priority,
+        "express": express,
+        "shm": shared_memory,
+        "sent": p["published"],
+        "sent_fps": p["rate_fps"],
+        "received": st["received"],
+        "received_fps": s["received_fps"],
+        "decoded": st["decoded"],
+        "decoded_fps": s["fps"],
+        "dropped": st["dropped"],
+        "gaps": st["gaps"],
+        "corrupt": st["corrupt"],
+        "latency_us_p50": s["latency_us_p50"],
+        "latency_us_p99": s["latency_us_p99"],
+        "arrival_us_p50": s["arrival_us_p50"],
+        "arrival_us_p99": s["arrival_us_p99"],
+        "pub_noise_encode_us_p50": p["noise_encode_us_p50"],
+    }
+
+
+# --------------------------------------------------------------------------------- output
+def _f(v: Any, width: int, digits: int = 0) -> str:
+    if v is None:
+        return "-".rjust(width)
+    if isinstance(v, float):
+        return f"{v:{width}.{digits}f}"
+    return str(v).rjust(width)
+
+
+def print_noise(rows: list[dict[str, Any]]) -> None:
+    print("\n== noise model + JPEG encode (q85), per frame, this process ==")
+    print("   (seqcode: reading the stamped frame number back from a noisy picture, p50)")
+    print(
+        f"{'size':>8} {'preset':>18} {'n':>5} {'noise p50':>10} {'p99':>8} {'enc p50':>8} {'p99':>8} {'both p50':>9} {'p99':>8} {'seqcode':>8}  [us]"
+    )
+    for r in rows:
+        print(
+            f"{r['size']:>8} {r['preset']:>18} {r['frames']:>5} "
+            f"{_f(r['noise_us_p50'], 10)} {_f(r['noise_us_p99'], 8)} {_f(r['encode_us_p50'], 8)} "
+            f"{_f(r['encode_us_p99'], 8)} {_f(r['noise_encode_us_p50'], 9)} {_f(r['noise_encode_us_p99'], 8)} "
+            f"{_f(r['seqcode_decode_us_p50'], 8)}"
+        )
+
+
+def print_link(title: str, rows: list[dict[str, Any]]) -> None:
+    print(f"\n== {title} ==")
+    print(
+        f"{'size':>8} {'rate':>5} {'prio':>16} {'expr':>5} {'shm':>4} {'sent':>6} {'sent/s':>7} "
+        f"{'recv/s':>7} {'dec/s':>7} {'drops':>6} {'gaps':>5} {'corr':>4} "
+        f"{'lat p50':>8} {'p99':>7} {'arr p50':>8} {'p99':>7}  [us]"
+    )
+    for r in rows:
+        print(
+            f"{r['size']:>8} {str(r['fps_target']):>5} {r['priority']:>16} {str(r['express']):>5} "
+            f"{str(r['shm']):>4} {r['sent']:>6} {_f(r['sent_fps'], 7)} {_f(r['received_fps'], 7)} "
+            f"{_f(r['decoded_fps'], 7)} {r['dropped']:>6} {r['gaps']:>5} {r['corrupt']:>4} "
+            f"{_f(r['latency_us_p50'], 8)} {_f(r['latency_us_p99'], 7)} "
+            f"{_f(r['arrival_us_p50'], 8)} {_f(r['arrival_us_p99'], 7)}"
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer frames per case")
+    parser.add_argument("--no-sweep", action="store_true", help="skip the QoS sweep")
+    parser.add_argument("--json", action="store_true", help="summary JSON as the last line")
+    args = parser.parse_args(argv)
+    n25 = 100 if args.quick else 250
+    nmax = 2000 if args.quick else 6000
+    print(f"video link benchmark: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    noise_rows = noise_cost(150 if args.quick else 400)
+    print_noise(noise_rows)
+    link_rows = []
+    for size in SIZES:
+        link_rows.append(run_pair(size=size, fps=25, count=n25))
+        link_rows.append(run_pair(size=size, fps=0, count=nmax, pregenerate=50))
+    print_link("two processes over zenoh (svideo, data_high, express)", link_rows)
+    sweep_rows = []
+    if not args.no_sweep:
+        for priority, express, shm in (
+            ("data", False, False),
+            ("data", True, False),
+            ("data_high", True, False),
+            ("interactive_high", True, False),
+            ("real_time", True, False),
+            ("data_high", True, True),
+        ):
+            for fps, count, pre in ((25, n25 // 2, 0), (0, nmax // 2, 50)):
+                sweep_rows.append(
+                    run_pair(
+                        size=(320, 240),
+                        fps=fps,
+                        count=count,
+                        pregenerate=pre,
+                        priority=priority,
+                        express=express,
+                        shared_memory=shm,
+                    )  # fmt: skip
+                )
+        print_link("QoS sweep at 320x240", sweep_rows)
+    sv = next(r for r in noise_rows if r["size"] == "320x240" and r["preset"] == "svideo")
+    r25 = link_rows[0]
+    rmax = link_rows[1]
+    print("\n== targets at 320x240, svideo ==")
+    print(f"noise + encode p50 {sv['noise_encode_us_p50']:.0f} us (target <= 1000 us)")
+    print(f"latency p99 at 25 fps {r25['latency_us_p99']:.0f} us (target <= 3000 us)")
+    print(
+        f"highest rate: {rmax['received_fps']:.0f} frames/s received, {rmax['decoded_fps']:.0f} "
+        f"decoded/s, {rmax['dropped']} dropped + {rmax['gaps']} gaps counted (target >= 1000/s)"
+    )
+    if args.json:
+        print(json.dumps({"noise": noise_rows, "link": link_rows, "sweep": sweep_rows}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
