@@ -9,30 +9,37 @@ with the noise that caused them.
 
 The chain, in the order applied (each effect is off when its parameter is 0):
 
-1. camera-on-monitor geometry: a slight fixed perspective (the camera is not square to the
-   screen), combined in the same resampling pass with the capture's per-line time-base error
-   (line jitter plus a slow wander along the frame) and occasional tearing (loss of horizontal
-   sync: every line below a row shifted sideways). Doing the three in one ``cv2.remap`` keeps the
-   cost inside the frame budget; the order relative to the blur below changes nothing visible.
-   Without perspective or tear only the luma is resampled: chroma is band-limited far below the
-   sub-pixel jitter amplitude, so shifting it too would be invisible work.
+1. geometry: the camera-on-monitor perspective (slight and fixed: the camera is not square to
+   the screen), the capture's per-line time-base error (line jitter plus a slow wander along the
+   frame) and occasional tearing (loss of horizontal sync: every line below a row shifted
+   sideways), in one ``cv2.remap`` of the whole picture. When there is no perspective and no tear
+   and every line moves by at most 1 px, the shift is instead applied to the luma as the exact
+   two-tap linear interpolation with the neighbouring pixel (what the resampling would compute),
+   at a fraction of the cost; chroma is band-limited far below such shifts, moving it too would
+   be invisible work.
 2. optics (camera path): a Gaussian defocus blur of the luma.
-3. photometry: brightness/contrast drift (an Ornstein-Uhlenbeck walk of gain and offset, stateful
-   across frames), per-frame flicker (AGC hunting), a rolling bright band (camera exposure beating
-   with the monitor refresh), vignetting and a static moire fringe.
-4. bandwidth: luma limited to ``luma_bandwidth_mhz`` over an ``active_line_us`` line (5 MHz over
-   52 us = 260 cycles, about 520 samples a line) and chroma limited ~4x harder (colour bleed; colour
-   only, luma edges stay sharp), both as horizontal Gaussians whose -3 dB point sits at that
-   bandwidth scaled to the image width.
-5. additive Gaussian noise on luma (and band-limited noise on chroma).
-6. line dropouts (a lost line comes out black with no colour).
-7. interlace: ``combing`` builds each frame from the current even field and the *previous*
+3. luma bandwidth: ``luma_bandwidth_mhz`` over an ``active_line_us`` line (5 MHz over 52 us =
+   260 cycles, about 520 samples a line) as a horizontal Gaussian whose -3 dB point sits at that
+   bandwidth scaled to the image width (at 320 px only the attenuation at the capture's Nyquist,
+   about 0.88, remains).
+4. photometry and noise on luma: brightness/contrast drift (an Ornstein-Uhlenbeck walk of gain
+   and offset, stateful across frames), per-frame flicker (AGC hunting), a rolling bright band
+   (camera exposure beating with the monitor refresh), vignetting and a static moire fringe, then
+   additive Gaussian noise; rounded and saturated to 8 bits in the same pass.
+5. chroma bandwidth (colour bleed: colour only, ~4x blurrier than luma, luma edges stay sharp)
+   and band-limited chroma noise.
+6. interlace: ``combing`` builds each frame from the current even field and the *previous*
    frame's odd field (so motion combs, a still scene does not); ``single-field`` captures one field
    and line-doubles it (half the vertical resolution).
+7. line dropouts: a lost line comes out black, with no colour.
 
-Cost: a fresh Gaussian draw for every pixel costs about as much as the whole frame budget, so the
-additive noise is read from a per-size bank of seeded Gaussian samples at a random offset each
-frame; the noise is still white and Gaussian in every frame and reproducible for a seed.
+Cost (the ``svideo`` chain plus JPEG encoding must fit in about 1 ms at 320x240): a fresh
+Gaussian draw for every pixel costs about as much as that whole budget, so the additive noise is
+read from a per-size bank of seeded Gaussian samples at a random offset each frame (still white
+and Gaussian in every frame, reproducible for a seed); every intermediate lives in per-size
+scratch buffers (fresh arrays per step cost page faults that took a third of the budget); and
+gain, offset, noise, rounding and saturation are one ``cv2.addWeighted`` pass.
+bench/video_link.py prints the figures.
 """
 
 from __future__ import annotations
@@ -602,7 +609,9 @@ class AnalogLink:
         if cfg.chroma_noise_sigma_levels > 0:
             white = self.rng.standard_normal((2 * h, w, 2), dtype=np.float32)
             sc = max(cfg.chroma_sigma_px(w), 1.0)
-            raw = np.asarray(cv2.GaussianBlur(white, (_gaussian_ksize(sc), 1), sc), dtype=np.float32)
+            raw = np.asarray(
+                cv2.GaussianBlur(white, (_gaussian_ksize(sc), 1), sc), dtype=np.float32
+            )
             raw *= cfg.chroma_noise_sigma_levels / max(float(raw.std()), 1e-6)
             chroma_bank = np.ascontiguousarray(np.rint(raw).astype(np.int16).reshape(-1, 2))
         self._cache = _SizeCache(

@@ -408,6 +408,7 @@ class FileFrameSource(FrameSource):
         self._counters = _Counters()
         self._synth = _HeaderSynth(decode_seq)
         self._index = 0
+        self._bad_in_a_row = 0
         self._end = False
         self._closed = False
         self._cap: cv2.VideoCapture | None = None
@@ -476,7 +477,12 @@ class FileFrameSource(FrameSource):
             self._counters.received += 1
             if image is None or not isinstance(image, np.ndarray):
                 self._counters.corrupt += 1
+                self._bad_in_a_row += 1
+                if self._images and self._bad_in_a_row >= len(self._images):
+                    self._end = True  # looping over a folder with nothing readable left
+                    return None
                 continue
+            self._bad_in_a_row = 0
             now = time.time_ns()
             header = self._synth.header(image, index / self.fps, now)
             self._counters.decoded += 1

@@ -11,10 +11,17 @@ Camera frames go out on ``rlsteer/<vehicle-id>/camera/jpeg`` with JPEG bytes as 
   counted. Nothing is silent: every arrival ends as exactly one of decoded, corrupt, dropped or
   still pending, so ``received == decoded + corrupt + dropped + pending`` always holds.
 
-Priority and express: frames are sent with ``express=True`` (no batching: a 10-50 kB JPEG fills
-batches on its own and waiting for more only adds delay) and priority ``DATA_HIGH`` (above bulk
-data and telemetry, below the interactive/real-time classes that control traffic may use).
-`bench/video_link.py` measures the alternatives and prints them; see its output for the figures.
+Priority and express, chosen by measurement (``bench/video_link.py``, QoS sweep, 320x240
+``svideo``, two processes on the 2-CPU development machine under a load of about 1.7):
+
+* ``express=True``: at 25 fps the arrival latency p50 was 1342 us without express and 664 us with
+  it (batching holds a lone frame back hoping for company; a 10-50 kB JPEG fills batches alone).
+* priority ``DATA_HIGH``: DATA, DATA_HIGH and REAL_TIME measured within run-to-run noise of each
+  other on an uncontended link (arrival p50 664-873 us at 25 fps). DATA_HIGH puts frames ahead of
+  telemetry (DATA) and any bulk data on a shared link, and leaves the interactive and real-time
+  classes to control traffic.
+* no shared memory (`bridge.zenoh_config`): no gain at 25 fps, and at the highest rate latency
+  p99 was 11.6 ms with it against 5.1 ms without.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from typing import Any
 import zenoh
 
 from bridge import keys
-from bridge.errors import FrameError
+from bridge.errors import FrameError, ZenohSessionError
 from bridge.frame import DEFAULT_QUALITY, Frame, FrameFlags, decode_frame, encode_frame, peek_seq
 from bridge.noise import NoiseRecord
 
@@ -106,8 +113,11 @@ class VideoPublisher:
     def publish(self, jpeg: bytes, header: bytes) -> None:
         """Send one encoded frame (`bridge.frame.encode_frame` output)."""
         if self._closed:
-            raise FrameError("publish on a closed VideoPublisher")
-        self._pub.put(jpeg, attachment=header)
+            raise ZenohSessionError("publish on a closed VideoPublisher")
+        try:
+            self._pub.put(jpeg, attachment=header)
+        except zenoh.ZError as exc:  # the session was closed under us
+            raise ZenohSessionError(f"cannot publish on {self.key}: {exc}") from exc
         self.published += 1
 
     def publish_image(
@@ -206,9 +216,12 @@ class VideoSubscriber:
     # Runs on a zenoh thread: copy the bytes, account, keep the newest; no decoding here.
     def _on_sample(self, sample: zenoh.Sample) -> None:
         now = time.time_ns()
-        payload = sample.payload.to_bytes()
-        att = sample.attachment
-        header = att.to_bytes() if att is not None else b""
+        try:
+            payload = sample.payload.to_bytes()
+            att = sample.attachment
+            header = att.to_bytes() if att is not None else b""
+        except Exception:  # a sample we cannot even read (e.g. a DELETE): counted, not raised
+            payload, header = b"", b""
         seq = peek_seq(header)
         with self._cond:
             self._received += 1
@@ -317,7 +330,12 @@ class TelemetryPublisher:
             raise ValueError(
                 f"telemetry is not JSON-serialisable with finite numbers: {exc}"
             ) from exc
-        self._pub.put(text.encode("utf-8"))
+        if self._closed:
+            raise ZenohSessionError("publish on a closed TelemetryPublisher")
+        try:
+            self._pub.put(text.encode("utf-8"))
+        except zenoh.ZError as exc:
+            raise ZenohSessionError(f"cannot publish on {self.key}: {exc}") from exc
         self.published += 1
 
     def close(self) -> None:

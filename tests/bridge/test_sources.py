@@ -232,3 +232,11 @@ def test_source_contract(any_source) -> None:  # type: ignore[no-untyped-def]
         with RecordingFrameSource(extra) as replay:
             again = list(replay.frames(0.1))
         assert [f.header for f in again] == [f.header for f in got]
+
+
+def test_looping_over_unreadable_images_ends(tmp_path: Path) -> None:
+    for i in range(3):
+        (tmp_path / f"{i}.png").write_bytes(b"broken")
+    with FileFrameSource(tmp_path, loop=True) as src:
+        assert src.read(0.1) is None and src.at_end
+        assert src.stats.corrupt == 3

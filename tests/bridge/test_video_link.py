@@ -417,3 +417,32 @@ def test_tool_help() -> None:
     with pytest.raises(SystemExit) as exc:
         main(["--help"])
     assert exc.value.code == 0
+
+
+def test_delete_samples_do_not_break_the_subscriber(
+    sessions: tuple[zenoh.Session, zenoh.Session],
+) -> None:
+    a, b = sessions
+    with VideoSubscriber(b) as sub, VideoPublisher(a) as pub:
+        assert pub.wait_for_subscriber(10.0)
+        a.delete(keys.camera())
+        _wait_received(sub, 1)
+        pub.publish(*_frame(1))
+        assert _read_seq(sub) == 1
+        assert sub.stats.corrupt == 1 and sub.stats.received == 2
+
+
+def test_publishing_after_the_session_closed_is_a_clear_error() -> None:
+    from bridge.errors import ZenohSessionError
+
+    session = open_session(ZenohConfig.listener(free_tcp_port()))
+    pub, tel = VideoPublisher(session), TelemetryPublisher(session)
+    session.close()
+    with pytest.raises(ZenohSessionError):
+        pub.publish(*_frame(0))
+    with pytest.raises(ZenohSessionError):
+        tel.publish({"seq": 0})
+    pub.close()
+    tel.close()
+    with pytest.raises(ZenohSessionError, match="closed"):
+        pub.publish(*_frame(1))
