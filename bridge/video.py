@@ -12,16 +12,18 @@ Camera frames go out on ``rlsteer/<vehicle-id>/camera/jpeg`` with JPEG bytes as 
   still pending, so ``received == decoded + corrupt + dropped + pending`` always holds.
 
 Priority and express, chosen by measurement (``bench/video_link.py``, QoS sweep, 320x240
-``svideo``, two processes on the 2-CPU development machine under a load of about 1.7):
+``svideo``, two processes) on the shared 2-CPU development machine, whose load from other work
+(1.6-1.9) dominates the tails:
 
-* ``express=True``: at 25 fps the arrival latency p50 was 1342 us without express and 664 us with
-  it (batching holds a lone frame back hoping for company; a 10-50 kB JPEG fills batches alone).
-* priority ``DATA_HIGH``: DATA, DATA_HIGH and REAL_TIME measured within run-to-run noise of each
-  other on an uncontended link (arrival p50 664-873 us at 25 fps). DATA_HIGH puts frames ahead of
-  telemetry (DATA) and any bulk data on a shared link, and leaves the interactive and real-time
-  classes to control traffic.
-* no shared memory (`bridge.zenoh_config`): no gain at 25 fps, and at the highest rate latency
-  p99 was 11.6 ms with it against 5.1 ms without.
+* ``express=True``: at 25 fps the arrival latency p50 was 1342 us without express against
+  664-873 us with it in one run, and equal within noise (924 against 1037 us) in another. It
+  never hurt, and it sends a lone frame at once instead of holding it back for batching, which a
+  10-50 kB JPEG does not need.
+* priority ``DATA_HIGH``: DATA, DATA_HIGH, INTERACTIVE_HIGH and REAL_TIME never differed beyond
+  run-to-run noise on this uncontended link. DATA_HIGH puts frames ahead of telemetry (DATA) and
+  bulk data on a shared link, and leaves the interactive and real-time classes to control traffic.
+* no shared memory (`bridge.zenoh_config`): worse in both runs at the highest rate (latency p99
+  11.6 ms against 5.1 ms; p50 19.8 ms against 0.7 ms), no gain at 25 fps.
 """
 
 from __future__ import annotations
