@@ -29,3 +29,7 @@ class LearningError(SystemPcError, ValueError):
 
 class PerceptionInputError(SystemPcError, ValueError):
     """An image perception cannot use (wrong size, dtype or channels, an undecodable JPEG)."""
+
+
+class SituationCapacityError(SystemPcError):
+    """The situation database is full and its policy forbids merging a new situation."""
