@@ -1,0 +1,463 @@
+"""The road model behind the marks: three concentric mark curves around the vehicle, fitted on the ground.
+
+The System-PC knows the layout of the road it drives on (configuration, `LaneGeometry`: two solid
+edge lines painted inside the road and a dashed centre line) and estimates from the detected
+marks the vehicle's pose relative to it: lateral offset ``d`` [m] (positive = vehicle LEFT of the
+centreline), heading error ``psi`` [rad] (vehicle minus road heading, positive = pointing left)
+and the road's curvature ``kappa`` [1/m] (positive = bending left).
+
+Locally the road is an arc of constant curvature. In the vehicle frame (x forward, y left, origin
+at the reference point) its centre of curvature is ``C = (R - d) (sin psi, cos psi)`` with
+``R = 1/kappa``, and the mark at offset ``o`` from the centreline is the circle of radius ``R - o``
+around C. Dividing ``|P - C|^2 - (R - o)^2 = 0`` by ``2R`` gives an equation that stays regular
+for a straight road (kappa -> 0)::
+
+    f(P) = kappa |P|^2 / 2 - (1 - kappa d) (x sin psi + y cos psi) - d + kappa d^2 / 2 + o - kappa o^2 / 2
+
+``f`` is the signed distance of P from the mark to first order (its gradient has length
+``(R - o) / R``, 1 for a straight road), so a least-squares fit of ``f`` over the detected mark
+points is a fit of ground distances in metres. For ``kappa = 0`` it is the straight line
+``y cos psi + x sin psi = o - d``.
+
+Under one image row the ground is a line ``P(u) = g0 + u g1`` (`CameraModel.row_line`), so ``f``
+becomes quadratic in the column u: `predict_columns` gives every mark's column on every scan row
+in closed form, and `hough_hypotheses` finds (d, psi, kappa) from scratch when nothing is known.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from system_pc.errors import PerceptionConfigError
+
+FloatArray = NDArray[np.float64]
+
+MARK_NAMES = ("left", "centre", "right")
+"""Mark indices used everywhere in perception: 0 = left edge line, 1 = centre, 2 = right edge."""
+
+
+@dataclass(frozen=True)
+class LaneGeometry:
+    """The painted marks of the road the System-PC expects. Lengths in metres.
+
+    ``lane_width_m`` is the distance from the centreline to the road edge (one lane); the solid
+    edge lines are painted inside the road, their centres ``mark_width_m / 2`` inside the edge.
+    """
+
+    lane_width_m: float = 3.0
+    mark_width_m: float = 0.15
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise PerceptionConfigError(f"lane field '{f.name}': must be a finite number (got {value!r})")
+            object.__setattr__(self, f.name, float(value))
+        if not (1.0 <= self.lane_width_m <= 10.0):
+            raise PerceptionConfigError(f"lane field 'lane_width_m': must be in [1, 10] (got {self.lane_width_m})")
+        if not (0.02 <= self.mark_width_m <= min(1.0, self.lane_width_m / 4)):
+            raise PerceptionConfigError(
+                f"lane field 'mark_width_m': must be in [0.02, min(1, lane_width_m/4)] (got {self.mark_width_m})"
+            )
+
+    @property
+    def spacing_m(self) -> float:
+        """Distance between neighbouring mark centres (edge line to centre line) [m]."""
+        return self.lane_width_m - self.mark_width_m / 2.0
+
+    @property
+    def offsets_m(self) -> FloatArray:
+        """Lateral offset of each mark's centre from the centreline [m] (left, centre, right)."""
+        s = self.spacing_m
+        return np.array([s, 0.0, -s])
+
+    @property
+    def solid(self) -> NDArray[np.bool_]:
+        """Which marks are solid lines (a solid line must be seen wherever it is in view)."""
+        return np.array([True, False, True])
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> LaneGeometry:
+        if not isinstance(data, Mapping):
+            raise PerceptionConfigError(f"lane config must be a table, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in data if k not in known)
+        if unknown:
+            raise PerceptionConfigError(f"lane config: unknown field(s) {', '.join(unknown)}")
+        return cls(**dict(data))
+
+
+@dataclass(frozen=True)
+class LaneFit:
+    """The fitted road model of one frame."""
+
+    lateral_offset_m: float
+    heading_error_rad: float
+    curvature_1pm: float
+    rms_m: float
+    """Weighted RMS of the inliers' distances from their mark curves [m]."""
+    n_points: int
+    """Number of inlier mark points."""
+    n_rows: int
+    """Number of scan rows with at least one inlier."""
+
+    curvature_knots_1pm: tuple[float, ...] = ()
+    """The curvature profile ahead [1/m] at the knots of the `CurvatureProfile` (first = here)."""
+
+    @property
+    def params(self) -> FloatArray:
+        knots = self.curvature_knots_1pm or (self.curvature_1pm,)
+        return np.array([self.lateral_offset_m, self.heading_error_rad, *knots])
+
+
+# -------------------------------------------------------------------------------------------
+# The curvature profile
+#
+# A real road is not one arc over the 20-odd metres in view: clothoids join straights and bends,
+# and a bend may begin half-way up the picture. The curvature is therefore modelled as a
+# piecewise-linear function of the distance ahead, kappa(t) = sum_j kappa_j h_j(t), with hat
+# functions h_j on knots t_j = j * spacing (the last one continues flat). For small angles the
+# road's lateral displacement after x metres is y(x) = int_0^x (x - t) kappa(t) dt, which is
+# the displacement of an arc of curvature k_eff(x) = 2 y(x) / x^2. Every point is tested against
+# the arc of its own effective curvature: exact for an arc, a close approximation otherwise, and
+# still one closed-form equation per point. A hat is a second difference of ramps
+# R(t) = max(t, 0), and int_0^x (x - t) R(t - a) dt = R(x - a)^3 / 6, so k_eff is a cheap cubic
+# spline in x, linear in the knot curvatures.
+
+
+@dataclass(frozen=True)
+class CurvatureProfile:
+    """Knots of the piecewise-linear curvature model: ``n_knots`` values ``knot_spacing_m`` apart."""
+
+    knot_spacing_m: float = 6.0
+    n_knots: int = 5
+
+    def __post_init__(self) -> None:
+        if not (1.0 <= self.knot_spacing_m <= 50.0):
+            raise PerceptionConfigError(f"curvature knot_spacing_m must be in [1, 50], got {self.knot_spacing_m}")
+        if not (1 <= self.n_knots <= 12):
+            raise PerceptionConfigError(f"curvature n_knots must be in [1, 12], got {self.n_knots}")
+
+    @property
+    def n_params(self) -> int:
+        """Length of a parameter vector: d, psi and one curvature per knot."""
+        return 2 + self.n_knots
+
+    def basis(self, x: FloatArray) -> FloatArray:
+        """Weights of the knot curvatures in the effective curvature at distance x: (..., K)."""
+        K = self.n_knots
+        xx = np.maximum(np.asarray(x, dtype=np.float64), 1e-3)[..., None]
+        if K == 1:
+            return np.ones(xx.shape)
+        dlt = self.knot_spacing_m
+        t = np.arange(K, dtype=np.float64) * dlt
+
+        def r3(a: Any) -> FloatArray:
+            return np.asarray(np.maximum(xx - a, 0.0) ** 3, dtype=np.float64)
+
+        # int_0^x (x - t) h_j(t) dt for the hats; first: half hat from 0, last: ramp up then flat
+        b = (r3(t - dlt) - 2.0 * r3(t) + r3(t + dlt)) / (6.0 * dlt)
+        b0 = (dlt * xx[..., 0] ** 2 / 2.0 - xx[..., 0] ** 3 / 6.0 + r3(np.array([dlt]))[..., 0] / 6.0) / dlt
+        bl = (r3(np.array([t[-1] - dlt]))[..., 0] - r3(np.array([t[-1]]))[..., 0]) / (6.0 * dlt)
+        b[..., 0] = b0
+        b[..., -1] = bl
+        return 2.0 * b / (xx * xx)
+
+    def effective(self, params: FloatArray, x: FloatArray, basis: FloatArray | None = None) -> FloatArray:
+        """Effective curvature k_eff(x) for parameter vectors (..., P) and distances x."""
+        bs = self.basis(x) if basis is None else basis
+        return np.sum(bs * params[..., 2:], axis=-1)
+
+    def prior(
+        self,
+        mean: FloatArray | float,
+        level_std: float,
+        slope_std: float,
+        bend_std: float,
+    ) -> tuple[FloatArray, FloatArray]:
+        """(mean, precision) of the Gaussian prior over a parameter vector.
+
+        Each knot curvature ~ N(mean_j, level_std^2) (weak from scratch, the previous frame's
+        value when tracking); neighbouring knots differ by ~ N(0, slope_std^2) (a curvature
+        rate times the spacing) and the second difference is ~ N(0, bend_std^2) (the profile
+        is smooth). d and psi have no prior.
+        """
+        K, P = self.n_knots, self.n_params
+        mu = np.zeros(P)
+        mu[2:] = mean
+        lam = np.zeros((P, P))
+        lam[2:, 2:] += np.eye(K) / level_std**2
+        if K >= 2:
+            D1 = np.diff(np.eye(K), axis=0)
+            lam[2:, 2:] += D1.T @ D1 / slope_std**2
+        if K >= 3:
+            D2 = np.diff(np.eye(K), n=2, axis=0)
+            lam[2:, 2:] += D2.T @ D2 / bend_std**2
+        return mu, lam
+
+
+DEFAULT_PROFILE = CurvatureProfile()
+
+
+# -------------------------------------------------------------------------------------------
+# The mark equation and its derivatives
+
+
+def _distance(k: FloatArray, d: FloatArray, psi: FloatArray, x: FloatArray, y: FloatArray, offset: FloatArray) -> FloatArray:
+    lat = x * np.sin(psi) + y * np.cos(psi)
+    return k * (x * x + y * y) / 2.0 - (1.0 - k * d) * lat - d + k * d * d / 2.0 + offset - k * offset * offset / 2.0
+
+
+def mark_distance(
+    params: FloatArray,
+    x: FloatArray,
+    y: FloatArray,
+    offset: FloatArray,
+    profile: CurvatureProfile = DEFAULT_PROFILE,
+    basis: FloatArray | None = None,
+) -> FloatArray:
+    """Signed distance (first order) of ground points from the mark curves; broadcasts.
+
+    ``params`` has shape (..., P) = (d, psi, kappa_0 .. kappa_K-1); the result broadcasts over
+    ``params[..., 0]`` and x, y, offset. ``basis`` = ``profile.basis(x)`` when precomputed.
+    """
+    bs = profile.basis(x) if basis is None else basis
+    k = np.sum(bs * params[..., 2:], axis=-1)
+    return _distance(k, params[..., 0], params[..., 1], x, y, offset)
+
+
+def _jacobian(
+    params: FloatArray, x: FloatArray, y: FloatArray, offset: FloatArray, basis: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """(f, J) for params (H, P) and points (H or 1, N): J[..., :] = df/d(d, psi, kappa_j)."""
+    d, psi = params[:, 0, None], params[:, 1, None]
+    k = np.einsum("hnk,hk->hn", np.broadcast_to(basis, (params.shape[0],) + basis.shape[1:]), params[:, 2:])
+    sp, cp = np.sin(psi), np.cos(psi)
+    lat = x * sp + y * cp
+    along = x * cp - y * sp
+    r2 = x * x + y * y
+    f = k * r2 / 2.0 - (1.0 - k * d) * lat - d + k * d * d / 2.0 + offset - k * offset * offset / 2.0
+    jd = k * lat - 1.0 + k * d
+    jpsi = -(1.0 - k * d) * along
+    jk = r2 / 2.0 + d * lat + d * d / 2.0 - offset * offset / 2.0
+    jd, jpsi, jk = np.broadcast_arrays(jd, jpsi, jk)
+    J = np.concatenate([jd[..., None], jpsi[..., None], jk[..., None] * basis], axis=-1)
+    return f, J
+
+
+PARAM_LIMITS_DPSI = np.array([8.0, 0.8])
+CURVATURE_LIMIT_1PM = 0.1
+"""|d| [m], |psi| [rad] and |kappa| [1/m] a fit may take (beyond them the model is not credible)."""
+
+
+def fit_lane(
+    x: FloatArray,
+    y: FloatArray,
+    offset: FloatArray,
+    sigma_m: FloatArray,
+    init: FloatArray,
+    prior: tuple[FloatArray, FloatArray],
+    *,
+    profile: CurvatureProfile = DEFAULT_PROFILE,
+    iterations: int = 4,
+    huber: float = 2.0,
+    tukey: float = 4.5,
+    active: NDArray[np.bool_] | None = None,
+    basis: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Robust Gauss-Newton (MAP) fit of the road parameters, batched over hypotheses.
+
+    Points have shape (H, N) or (N,) (x, y, offset of the mark each point is assigned to,
+    sigma = its lateral uncertainty [m]); ``init`` (H, P) or (P,); ``prior`` = (mean, precision)
+    from `CurvatureProfile.prior`. ``active`` masks the points taking part. The first half of
+    the iterations uses Huber weights (threshold ``huber`` sigmas), which converge from a rough
+    start; the rest Tukey's biweight (zero weight beyond ``tukey`` sigmas), which ignores gross
+    outliers completely — a far scan row has such leverage on the curvature that even a bounded
+    pull bends the fit.
+
+    Returns (params, distance f of every point, normalised residual f / sigma).
+    """
+    single = np.ndim(init) == 1
+    p = np.atleast_2d(np.asarray(init, dtype=np.float64)).copy()
+    X = np.atleast_2d(x)
+    Y = np.atleast_2d(y)
+    Off = np.atleast_2d(offset)
+    S = np.atleast_2d(sigma_m)
+    bs = profile.basis(X) if basis is None else np.asarray(basis).reshape(X.shape + (profile.n_knots,))
+    act = np.ones(np.broadcast_shapes(X.shape, Off.shape), dtype=bool) if active is None else np.atleast_2d(active)
+    w0 = np.where(act, 1.0 / (S * S), 0.0)
+    mu, lam = prior
+    damp = lam + np.eye(profile.n_params) * 1e-6
+    lim = np.concatenate([PARAM_LIMITS_DPSI, np.full(profile.n_knots, CURVATURE_LIMIT_1PM)])
+    for it in range(iterations):
+        f, J = _jacobian(p, X, Y, Off, bs)
+        z = np.abs(f) / S
+        if 2 * it < iterations:
+            rw = np.where(z <= huber, 1.0, huber / np.maximum(z, 1e-12))
+        else:
+            rw = np.square(np.maximum(1.0 - np.square(z / tukey), 0.0))
+        w = np.broadcast_to(w0, f.shape) * rw
+        A = np.einsum("hn,hni,hnj->hij", w, J, J) + damp
+        b = np.einsum("hn,hni,hn->hi", w, J, f) + (p - mu) @ lam
+        step = np.linalg.solve(A, -b[..., None])[..., 0]
+        p = np.clip(p + step, -lim, lim)
+    f = mark_distance(p[:, None, :], X, Y, Off, profile, bs)
+    z = f / S
+    if single:
+        return p[0], f[0], z[0]
+    return p, f, z
+
+
+def solve_offset(
+    psi: FloatArray, kappa: FloatArray, x: FloatArray, y: FloatArray, offset: FloatArray
+) -> FloatArray:
+    """The lateral offset d that puts point (x, y) on the mark at ``offset``, for given psi, kappa.
+
+    f is quadratic in d: ``kappa/2 d^2 + (kappa L - 1) d + (kappa r^2/2 - L + o - kappa o^2/2)``
+    with ``L = x sin psi + y cos psi``; the root that tends to ``o - L`` for a straight road.
+    """
+    lat = x * np.sin(psi) + y * np.cos(psi)
+    a = kappa / 2.0
+    b = kappa * lat - 1.0
+    c = kappa * (x * x + y * y) / 2.0 - lat + offset - kappa * offset * offset / 2.0
+    return _stable_root(a, b, c)
+
+
+def _stable_root(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """Root of a t^2 + b t + c = 0 continuous with -c/b at a = 0; NaN when none is real."""
+    disc = b * b - 4.0 * a * c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        q = -(b + np.where(b >= 0, 1.0, -1.0) * sq) / 2.0
+        return np.where(np.abs(q) > 1e-12, c / q, np.nan)
+
+
+def predict_columns(
+    params: FloatArray,
+    offsets: FloatArray,
+    g0: FloatArray,
+    g1: FloatArray,
+    profile: CurvatureProfile = DEFAULT_PROFILE,
+) -> FloatArray:
+    """Image column of every mark on every scan row: shape (..., M, R) for params (..., P).
+
+    ``g0``, ``g1`` (R, 2) are the scan rows' ground lines (`CameraModel.row_line`); offsets (M,).
+    With the row's effective curvature fixed, f is quadratic in u along the row; the curvature
+    is taken at the distance where the mark crosses the row (one refinement from the row's
+    centre: exact for a camera without yaw, whose rows are lines of constant distance).
+    NaN where the mark curve does not cross the row's ground line.
+    """
+    p = np.asarray(params, dtype=np.float64)
+    d = p[..., 0, None, None]
+    psi = p[..., 1, None, None]
+    n0, n1 = np.sin(psi), np.cos(psi)
+    gx0, gy0 = g0[:, 0], g0[:, 1]
+    gx1, gy1 = g1[:, 0], g1[:, 1]
+    o = offsets[:, None]
+    kn = p[..., None, None, 2:]
+    x_at: FloatArray = np.broadcast_to(gx0, gx0.shape)
+    refine = bool(np.any(gx1 != 0))
+    u = np.full(np.broadcast_shapes(d.shape, o.shape, gx0.shape), np.nan)
+    for it in range(2 if refine else 1):
+        if it:
+            x_at = gx0 + gx1 * np.where(np.isfinite(u), u, 0.0)
+        k = np.sum(profile.basis(x_at) * kn, axis=-1)
+        a = k * (gx1 * gx1 + gy1 * gy1) / 2.0
+        b = k * (gx0 * gx1 + gy0 * gy1) - (1.0 - k * d) * (gx1 * n0 + gy1 * n1)
+        c = (
+            k * (gx0 * gx0 + gy0 * gy0) / 2.0
+            - (1.0 - k * d) * (gx0 * n0 + gy0 * n1)
+            - d
+            + k * d * d / 2.0
+            + o
+            - k * o * o / 2.0
+        )
+        u = _stable_root(np.broadcast_to(a, c.shape), np.broadcast_to(b, c.shape), c)
+    return u
+
+
+# -------------------------------------------------------------------------------------------
+# Search from scratch
+
+
+@dataclass(frozen=True)
+class HoughGrid:
+    """The accumulator of `hough_hypotheses`: heading, curvature and offset cells."""
+
+    heading_max_rad: float = 0.4
+    heading_cells: int = 33
+    curvature_max_1pm: float = 0.05
+    curvature_cells: int = 11
+    offset_max_m: float = 5.0
+    offset_cell_m: float = 0.1
+
+    @property
+    def headings(self) -> FloatArray:
+        return np.linspace(-self.heading_max_rad, self.heading_max_rad, self.heading_cells)
+
+    @property
+    def curvatures(self) -> FloatArray:
+        return np.linspace(-self.curvature_max_1pm, self.curvature_max_1pm, self.curvature_cells)
+
+    @property
+    def offset_cells(self) -> int:
+        return int(round(2 * self.offset_max_m / self.offset_cell_m)) + 1
+
+
+def hough_hypotheses(
+    x: FloatArray,
+    y: FloatArray,
+    weight: FloatArray,
+    offsets: FloatArray,
+    grid: HoughGrid,
+    n_peaks: int = 3,
+    profile: CurvatureProfile = DEFAULT_PROFILE,
+) -> FloatArray:
+    """Candidate (d, psi, kappa) from votes of every mark point for every label, heading, curvature.
+
+    Each point votes, for every (kappa, psi) cell and every mark it might be, for the offset d that
+    puts it on that mark (the curvature rate is left to the refinement). The strongest cells
+    (after a [1 2 1] smoothing along d, one peak per (kappa, psi) neighbourhood) are returned as
+    parameter vectors (n, P) with the same curvature at every knot, strongest first. A single line votes
+    equally for three labels; `score` decides between them.
+    """
+    if len(x) == 0:
+        return np.zeros((0, profile.n_params))
+    psis = grid.headings
+    ks = grid.curvatures
+    P, K, D = len(psis), len(ks), grid.offset_cells
+    kk = ks[:, None, None, None]
+    pp = psis[None, :, None, None]
+    oo = offsets[None, None, :, None]
+    dd = solve_offset(pp, kk, x[None, None, None, :], y[None, None, None, :], oo)
+    cell = np.rint((dd + grid.offset_max_m) / grid.offset_cell_m)
+    ok = np.isfinite(cell) & (cell >= 0) & (cell < D)
+    flat = (np.arange(K)[:, None, None, None] * P + np.arange(P)[None, :, None, None]) * D
+    idx = (flat + np.where(ok, cell, 0)).astype(np.int64)
+    wts = np.broadcast_to(weight[None, None, None, :], idx.shape)
+    acc = np.bincount(idx[ok], weights=wts[ok], minlength=K * P * D).astype(np.float64).reshape(K, P, D)
+    sm = acc.copy()
+    sm[:, :, 1:] += 0.5 * acc[:, :, :-1]
+    sm[:, :, :-1] += 0.5 * acc[:, :, 1:]
+    out = []
+    work = sm.copy()
+    for _ in range(n_peaks):
+        i = int(np.argmax(work))
+        if work.flat[i] <= 0:
+            break
+        ki, pi, di = np.unravel_index(i, work.shape)
+        out.append((di * grid.offset_cell_m - grid.offset_max_m, psis[pi]) + (ks[ki],) * profile.n_knots)
+        # suppress this peak's neighbourhood, and its label-shifted twins (same line, other label)
+        spacing = abs(offsets[0] - offsets[1]) / grid.offset_cell_m
+        for shift in (-2, -1, 0, 1, 2):
+            c = int(round(di + shift * spacing))
+            lo, hi = max(c - 4, 0), min(c + 5, D)
+            if lo < hi:
+                work[max(ki - 2, 0) : ki + 3, max(pi - 3, 0) : pi + 4, lo:hi] = 0.0
+    return np.asarray(out, dtype=np.float64).reshape(-1, profile.n_params)

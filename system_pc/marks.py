@@ -1,0 +1,1071 @@
+"""Road-mark extraction with edge operators, guided by a learned statistical database (paper §4).
+
+The paper's System-PC finds the road marks "with edge operators" helped by "a self-created
+statistical database storing the conditional probabilities of road mark positions", which makes
+the extraction "faster and more reliable". This module is that part:
+
+1. **Scan rows.** Marks are searched only on a few configurable image rows (`MarkConfig`: by
+   ground distance ahead of the camera, or explicit rows). Each scan row is the mean of a small
+   band of image lines, which averages sensor noise and the field combing of interlaced video.
+2. **Edge operators.** Along each scan row a box derivative whose size follows the expected mark
+   width on that row (from the camera model) finds rising and falling edges; a mark is a rising
+   edge followed directly by a falling edge at a plausible width (an edge *pair*: a step from
+   asphalt to grass is not a mark). Edges are located to sub-pixel precision by a parabola
+   through the operator's peak. Thresholds are relative to each row's own robust noise level
+   and brightness (median absolute deviation), so brightness/contrast drift, vignetting and
+   flicker do not move them.
+3. **The statistical database** (`MarkStatistics`), learned online from confident frames only:
+   per mark and scan row, P(column) (the prior), P(column | the mark's column on the scan row
+   below) (vertical), and P(column | the column predicted from the previous frame) (temporal).
+   The guided search (`MarkDetector`) looks for each mark first in the most probable window of
+   the temporal distribution, checks each pick against the vertical table, and fits the road
+   model; only when that fails (or the database is still empty for most rows) it falls back to
+   the full search: every edge pair of every row votes in a Hough space of the road model
+   (`lane_model.hough_hypotheses`), and the hypotheses are scored on positive and negative
+   evidence (a solid edge line that the model puts in view must be seen; the dashed centre
+   line need not). The prior weights the labelling of hypotheses in that fall-back.
+
+The statistics persist with the knowledge base through `MarkStatistics.to_arrays()` /
+`from_arrays()`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from system_pc.camera_model import CameraModel
+from system_pc.errors import KnowledgeError, PerceptionConfigError, PerceptionInputError
+from system_pc.lane_model import (
+    CurvatureProfile,
+    HoughGrid,
+    LaneFit,
+    LaneGeometry,
+    fit_lane,
+    hough_hypotheses,
+    mark_distance,
+    predict_columns,
+)
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+N_MARKS = 3
+STATISTICS_SCHEMA = 1
+SEARCH_MODES = ("statistics", "tracking", "full")
+
+
+@dataclass(frozen=True)
+class MarkConfig:
+    """Settings of the mark search. Distances in metres ahead of the camera, sizes in pixels.
+
+    - ``near_m`` / ``far_m`` / ``n_rows``: scan rows evenly spaced in the image between the rows
+      that see the ground ``near_m`` and ``far_m`` ahead (ignored when ``rows_px`` is given).
+    - ``rows_px``: explicit scan rows (image row indices), any order.
+    - ``band_rows``: image lines averaged per scan row (odd). 1 by default: a mark crossing the
+      row at a slant is smeared by averaging, which costs more precision than the noise it saves.
+    - ``field``: ``"even"`` / ``"odd"``: scan only rows of that field, ``"both"``: any row. An
+      interlaced capture combines two fields 20 ms apart (the analog link's "combing" takes the
+      even lines from the current frame and the odd ones from the previous): one field gives
+      one instant.
+    - ``window_threshold_ratio``: inside a window of the guided search a candidate needs only
+      this fraction of the full threshold (the database says where to look, so a weaker mark
+      can be trusted there: the main reason the guided search finds more in noise).
+    - ``threshold_sigma``: an edge must exceed this many robust noise sigmas of its row ...
+    - ``min_contrast_rel``: ... and this fraction of the row's median brightness.
+    - ``max_candidates_per_row``: the strongest edge pairs kept per row (bounds the work on noise).
+    - ``sigma_px``: assumed 1-sigma column error of a detection (weights of the fit).
+    - ``model_error_m``: lateral error of the road model 10 m ahead [m], growing with the square
+      of the distance (weights far rows down: they mostly inform the curvature).
+    - ``curvature_knot_m`` / ``curvature_knots``: the road's curvature ahead is piecewise linear
+      over this many knots this far apart (`lane_model.CurvatureProfile`).
+    - ``curvature_std_1pm``: prior spread of a knot's curvature from scratch. While tracking it
+      is the previous frame's profile moved by the distance travelled since (when the caller
+      knows it, e.g. speed x frame period) with spread ``curvature_track_std_1pm``, or unmoved
+      with spread ``curvature_hold_std_1pm`` when the distance is not known.
+    - ``curvature_slope_std_1pm`` / ``curvature_bend_std_1pm``: prior spread of the first and
+      second differences of neighbouring knots (how fast a road's curvature may change).
+    - ``gate_m``: association gate: a detection further than this from its mark curve is an outlier.
+    - ``search``: ``"statistics"`` (default): windows from the statistical database around the
+      previous frame's prediction, the fixed gate window where a cell has not learned enough
+      yet, fall-back to the full search; ``"tracking"``: the same with fixed gate windows only
+      (no database: the ablation baseline); ``"full"``: the full search on every frame.
+    - ``statistics_bins``: column bins of the prior and vertical tables per row.
+    - ``temporal_range_px``: +- range of the temporal table (frame-to-frame change) at 320 px
+      width (scaled with the width).
+    - ``min_count``: samples a table cell needs before its window is trusted.
+    - ``window_level``: the window spans the changes whose probability is at least this fraction
+      of the most probable one.
+    - ``forget_count``: a table row whose count exceeds this is halved (old statistics fade, so
+      the database follows a changed camera or road).
+    - ``min_points`` / ``min_rows``: a usable fit needs this many inlier points on this many rows.
+    """
+
+    near_m: float = 3.0
+    far_m: float = 20.0
+    n_rows: int = 16
+    rows_px: tuple[int, ...] | None = None
+    band_rows: int = 1
+    field: str = "even"
+    window_threshold_ratio: float = 0.6
+    threshold_sigma: float = 4.0
+    min_contrast_rel: float = 0.06
+    max_candidates_per_row: int = 12
+    sigma_px: float = 0.7
+    gate_m: float = 0.35
+    model_error_m: float = 0.05
+    curvature_knot_m: float = 6.0
+    curvature_knots: int = 5
+    curvature_std_1pm: float = 0.05
+    curvature_track_std_1pm: float = 0.002
+    curvature_hold_std_1pm: float = 0.004
+    curvature_slope_std_1pm: float = 0.036
+    curvature_bend_std_1pm: float = 0.01
+    search: str = "statistics"
+    statistics_bins: int = 40
+    temporal_range_px: int = 24
+    min_count: float = 30.0
+    window_level: float = 0.02
+    forget_count: float = 5000.0
+    min_points: int = 5
+    min_rows: int = 3
+
+    def __post_init__(self) -> None:
+        def fail(name: str, why: str) -> None:
+            raise PerceptionConfigError(f"marks field '{name}': {why} (got {getattr(self, name)!r})")
+
+        ints = ("n_rows", "curvature_knots", "max_candidates_per_row", "statistics_bins", "temporal_range_px", "min_points", "min_rows")
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "rows_px":
+                if value is not None:
+                    try:
+                        rows = tuple(int(r) for r in value)
+                    except (TypeError, ValueError):
+                        fail(f.name, "must be a list of integers")
+                    if len(rows) < 2 or any(r < 0 for r in rows) or len(set(rows)) != len(rows):
+                        fail(f.name, "needs at least two distinct non-negative rows")
+                    object.__setattr__(self, f.name, rows)
+                continue
+            if f.name == "band_rows":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 1 or value % 2 == 0:
+                    fail(f.name, "must be an odd integer >= 1")
+                continue
+            if f.name == "field":
+                if value not in ("even", "odd", "both"):
+                    fail(f.name, "must be 'even', 'odd' or 'both'")
+                continue
+            if f.name == "search":
+                if value not in SEARCH_MODES:
+                    fail(f.name, f"must be one of {', '.join(SEARCH_MODES)}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                fail(f.name, "must be a finite number")
+            if f.name in ints:
+                if not float(value).is_integer():
+                    fail(f.name, "must be an integer")
+                object.__setattr__(self, f.name, int(value))
+            else:
+                object.__setattr__(self, f.name, float(value))
+        if not (0.5 <= self.near_m < self.far_m <= 200.0):
+            fail("near_m", "need 0.5 <= near_m < far_m <= 200")
+        if not (2 <= self.n_rows <= 64):
+            fail("n_rows", "must be in [2, 64]")
+        if self.threshold_sigma <= 0:
+            fail("threshold_sigma", "must be > 0")
+        if not (0.0 <= self.min_contrast_rel < 1.0):
+            fail("min_contrast_rel", "must be in [0, 1)")
+        if self.max_candidates_per_row < 3:
+            fail("max_candidates_per_row", "must be >= 3")
+        if self.sigma_px <= 0 or self.gate_m <= 0:
+            fail("sigma_px", "sigma_px and gate_m must be > 0")
+        if not (4 <= self.statistics_bins <= 256):
+            fail("statistics_bins", "must be in [4, 256]")
+        if not (2 <= self.temporal_range_px <= 200):
+            fail("temporal_range_px", "must be in [2, 200]")
+        if self.min_count < 1 or self.forget_count <= 2 * self.min_count:
+            fail("forget_count", "need min_count >= 1 and forget_count > 2 * min_count")
+        if not (0.1 <= self.window_threshold_ratio <= 1.0):
+            fail("window_threshold_ratio", "must be in [0.1, 1]")
+        if not (0.0 < self.window_level < 1.0):
+            fail("window_level", "must be in (0, 1)")
+        if self.min_points < 3 or self.min_rows < 2:
+            fail("min_points", "need min_points >= 3 and min_rows >= 2")
+        for name in ("model_error_m", "curvature_std_1pm", "curvature_track_std_1pm", "curvature_hold_std_1pm", "curvature_slope_std_1pm", "curvature_bend_std_1pm"):
+            if getattr(self, name) <= 0:
+                fail(name, "must be > 0")
+        CurvatureProfile(self.curvature_knot_m, self.curvature_knots)
+
+    @property
+    def profile(self) -> CurvatureProfile:
+        return CurvatureProfile(self.curvature_knot_m, self.curvature_knots)
+
+    @property
+    def use_statistics(self) -> bool:
+        return self.search == "statistics"
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> MarkConfig:
+        if not isinstance(data, Mapping):
+            raise PerceptionConfigError(f"marks config must be a table, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in data if k not in known)
+        if unknown:
+            raise PerceptionConfigError(f"marks config: unknown field(s) {', '.join(unknown)}")
+        return cls(**dict(data))
+
+
+# -------------------------------------------------------------------------------------------
+# Scan-row geometry
+
+
+@dataclass(frozen=True)
+class ScanGeometry:
+    """Everything about the scan rows that depends only on the camera and the configuration."""
+
+    rows_px: IntArray
+    """Image row index of every scan row, nearest (bottom) first."""
+    v_px: FloatArray
+    """Continuous image coordinate of the scan rows' centres (row + 0.5)."""
+    band_rows: int
+    g0: FloatArray
+    g1: FloatArray
+    """Ground line of each scan row: ground(u) = g0 + u g1 (vehicle frame) [m]."""
+    metres_per_px: FloatArray
+    mark_px: FloatArray
+    """Expected width of a mark on each scan row [px]."""
+    operator_px: IntArray
+    """Half size of the box derivative per row [px]."""
+    stripe_px: IntArray
+    """Inner box of the stripe response per row [px] (the expected mark width)."""
+    flank_px: IntArray
+    gap_px: IntArray
+    max_width_px: FloatArray
+    """Widest plausible mark on each row [px] (slanted marks cross a row wider)."""
+    width_px: int
+    height_px: int
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.rows_px)
+
+    @classmethod
+    def build(cls, camera: CameraModel, config: MarkConfig, lane: LaneGeometry) -> ScanGeometry:
+        h, w = camera.height_px, camera.width_px
+        band = config.band_rows
+        half = band // 2
+        if config.rows_px is not None:
+            rows = np.array(sorted(config.rows_px, reverse=True), dtype=np.int64)
+            if rows.max() + half >= h or rows.min() - half < 0:
+                raise PerceptionConfigError(f"marks field 'rows_px': rows must lie inside the {h}-line image")
+        else:
+            v_near = float(camera.row_of_distance(config.near_m))
+            v_far = float(camera.row_of_distance(config.far_m))
+            if not (math.isfinite(v_near) and math.isfinite(v_far)):
+                raise PerceptionConfigError("marks: the scan distances are not in view of the camera")
+            lo = max(v_far, camera.horizon_v_px + 2.0)
+            hi = min(v_near, h - 1 - half - 0.5)
+            if hi - lo < config.n_rows:
+                raise PerceptionConfigError(
+                    f"marks: rows for {config.near_m}..{config.far_m} m span only {hi - lo:.1f} px; "
+                    "change near_m/far_m or the camera"
+                )
+            rows = np.floor(np.linspace(hi, lo, config.n_rows) - 0.5).astype(np.int64)
+            if config.field != "both":
+                parity = 0 if config.field == "even" else 1
+                rows = rows - ((rows - parity) % 2)
+            rows = np.unique(np.clip(rows, half, h - 1 - half))[::-1]
+        v = rows.astype(np.float64) + 0.5
+        if np.any(v <= camera.horizon_v_px + 0.5):
+            raise PerceptionConfigError("marks: a scan row lies above the horizon")
+        g0, g1 = camera.row_line(v)
+        mpp = np.hypot(g1[:, 0], g1[:, 1])
+        mark_px = lane.mark_width_m / mpp
+        op = np.clip(np.rint(0.5 * mark_px), 1, max(1, w // 40)).astype(np.int64)
+        stripe = np.clip(np.rint(mark_px), 1, max(1, w // 16)).astype(np.int64)
+        flank = np.clip(np.rint(0.5 * mark_px) + 1, 2, max(2, w // 32)).astype(np.int64)
+        gap = (stripe >= 3).astype(np.int64)
+        wmax = np.minimum(np.maximum(4.0 * mark_px, mark_px + 6.0), w / 4.0)
+        return cls(rows, v, band, g0, g1, mpp, mark_px, op, stripe, flank, gap, wmax, w, h)
+
+
+# -------------------------------------------------------------------------------------------
+# Edge operators
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Edge pairs (mark candidates) found on the scan rows, in a padded per-row layout (R, C)."""
+
+    centre_px: FloatArray
+    left_px: FloatArray
+    right_px: FloatArray
+    strength: FloatArray
+    """Edge strength in units of the row's threshold (>= 1); 0 in padding."""
+    present: BoolArray
+
+    @property
+    def count(self) -> int:
+        return int(np.count_nonzero(self.present))
+
+    def at_least(self, strength: float) -> Candidates:
+        """The candidates at least this strong (the others masked out)."""
+        keep = self.present & (self.strength >= strength)
+        return Candidates(self.centre_px, self.left_px, self.right_px, np.where(keep, self.strength, 0.0), keep)
+
+
+def scan_bands(image: NDArray[Any], geometry: ScanGeometry) -> NDArray[np.float32]:
+    """Mean luma of each scan row's band of lines, shape (R, W). Accepts gray or BGR uint8."""
+    if not isinstance(image, np.ndarray):
+        raise PerceptionInputError(f"perception needs a numpy image, got {type(image).__name__}")
+    if image.dtype != np.uint8:
+        raise PerceptionInputError(f"perception needs a uint8 image, got {image.dtype}")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.shape[:2] != (geometry.height_px, geometry.width_px) or image.ndim not in (2, 3):
+        raise PerceptionInputError(
+            f"image of shape {image.shape} does not match the camera model "
+            f"({geometry.height_px}x{geometry.width_px}); configure the camera for this size"
+        )
+    half = geometry.band_rows // 2
+    if half:
+        idx = (geometry.rows_px[:, None] + np.arange(-half, half + 1)[None, :]).ravel()
+    else:
+        idx = geometry.rows_px
+    lines = image[idx]
+    if lines.ndim == 3:
+        if lines.shape[2] != 3:
+            raise PerceptionInputError(f"colour images need 3 channels (BGR), got {lines.shape[2]}")
+        lines = lines.astype(np.float32) @ np.array([0.114, 0.587, 0.299], dtype=np.float32)
+    else:
+        lines = lines.astype(np.float32)
+    if half:
+        return lines.reshape(geometry.n_rows, geometry.band_rows, -1).mean(axis=1)
+    return lines
+
+
+def _box_sums(cs: FloatArray, a: IntArray, b: IntArray) -> FloatArray:
+    """Sum of I[a:b] per row from the row cumsum ``cs`` (R, W+1); a, b broadcast, clipped."""
+    W = cs.shape[1] - 1
+    return np.take_along_axis(cs, np.clip(b, 0, W), axis=1) - np.take_along_axis(cs, np.clip(a, 0, W), axis=1)
+
+
+def find_candidates(
+    bands: NDArray[np.float32], geometry: ScanGeometry, config: MarkConfig, low_ratio: float = 1.0
+) -> Candidates:
+    """Mark candidates on every scan row: bright stripes between a rising and a falling edge.
+
+    Detection: two edge operators a mark's width apart — the stripe response
+    ``S(x) = min(inner - left flank, inner - right flank)`` of an inner box [x, x+w) and flanks
+    of f px on both sides (box means), w the expected mark width on the row. Taking the smaller
+    of the two contrasts demands both edges (a step from asphalt to grass is no mark), and box
+    means average the noise over the whole mark. The threshold is ``threshold_sigma`` robust
+    sigmas of the row's own one-sided contrast (median absolute deviation) and at least
+    ``min_contrast_rel`` of the row's median level, so gain and offset drift cancel.
+
+    Localisation: around each stripe, the strongest rising and falling edge of a box derivative
+    ``D(x) = mean(I[x:x+k]) - mean(I[x-k:x])`` (k about half the mark width; an ideal step at
+    pixel boundary e peaks at e), to sub-pixel precision by a parabola; the centre is the mean
+    of the two edges (a slanted mark is wider in the row than w; its edges still bound it).
+
+    Candidates down to ``low_ratio`` times the threshold are returned (for the window search);
+    `Candidates.strength` is relative to the full threshold.
+    """
+    R, W = bands.shape
+    cs = np.zeros((R, W + 1), dtype=np.float64)
+    np.cumsum(bands, axis=1, out=cs[:, 1:])
+    x = np.arange(W + 1)[None, :]
+    w = geometry.stripe_px[:, None]
+    f = geometry.flank_px[:, None]
+    gap = geometry.gap_px[:, None]
+    inner = _box_sums(cs, x, x + w) / w
+    left = _box_sums(cs, x - gap - f, x - gap) / f
+    right = _box_sums(cs, x + w + gap, x + w + gap + f) / f
+    c_left = inner - left
+    c_right = inner - right
+    fits = (x - gap - f >= 0) & (x + w + gap + f <= W)
+    stripe = np.where(fits, np.minimum(c_left, c_right), 0.0)
+    sigma = 1.4826 * np.median(np.abs(np.where(fits, c_left, 0.0) - np.median(c_left, axis=1, keepdims=True)), axis=1)
+    level = np.median(bands, axis=1)
+    thr = np.maximum(np.maximum(config.threshold_sigma * sigma, config.min_contrast_rel * level), 3.0)
+    low = (thr * low_ratio)[:, None]
+    sl, sc, sr = stripe[:, :-2], stripe[:, 1:-1], stripe[:, 2:]
+    peak = (sc > low) & (sc >= sl) & (sc > sr)
+    rows, px = np.nonzero(peak)
+    if len(rows) == 0:
+        return _empty_candidates(R)
+    px = px + 1
+    sv = stripe[rows, px]
+    # non-maximum suppression: a slanted mark is wider than the box and may peak twice
+    wmax = geometry.max_width_px[rows]
+    order = np.lexsort((-sv, rows))
+    rows, px, sv, wmax = rows[order], px[order], sv[order], wmax[order]
+    same = (rows[:, None] == rows[None, :]) & (np.abs(px[:, None] - px[None, :]) < wmax[:, None] * 0.75)
+    stronger = np.tril(same, k=-1)  # earlier in the order = stronger within the row
+    keep = ~stronger.any(axis=1)
+    rows, px, sv = rows[keep], px[keep], sv[keep]
+    den = stripe[rows, px - 1] - 2.0 * sv + stripe[rows, px + 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dp = np.where(np.abs(den) > 1e-9, 0.5 * (stripe[rows, px - 1] - stripe[rows, px + 1]) / den, 0.0)
+    centre0 = px + np.clip(dp, -0.5, 0.5) + geometry.stripe_px[rows] / 2.0
+    # edges from the box derivative, searched on both sides of the stripe
+    k = geometry.operator_px[:, None]
+    d = (_box_sums(cs, x, x + k) - _box_sums(cs, x - k, x)) / k
+    d = np.where((x >= k) & (x <= W - k), d, 0.0)
+    reach = np.ceil(geometry.max_width_px[rows] / 2.0 + 1.0).astype(np.int64)
+    L = int(reach.max())
+    offs = np.arange(L + 1)[None, :]
+    c_int = np.rint(centre0).astype(np.int64)[:, None]
+    inreach = offs <= reach[:, None]
+    li = np.clip(c_int - offs, 1, W - 1)
+    ri = np.clip(c_int + offs, 1, W - 1)
+    dl_ = np.where(inreach, d[rows[:, None], li], -np.inf)
+    dr_ = np.where(inreach, -d[rows[:, None], ri], -np.inf)
+    e1i = li[np.arange(len(rows)), np.argmax(dl_, axis=1)]
+    e2i = ri[np.arange(len(rows)), np.argmax(dr_, axis=1)]
+    e1 = e1i + _parabola(d, rows, e1i)
+    e2 = e2i + _parabola(d, rows, e2i)
+    m1 = d[rows, e1i]
+    m2 = -d[rows, e2i]
+    half = geometry.stripe_px[rows] / 2.0
+    good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
+    x1 = np.where(good, e1, centre0 - half)
+    x2 = np.where(good, e2, centre0 + half)
+    # a mark cut by the image border has no measurable outer edge: not a candidate
+    kr = geometry.operator_px[rows]
+    ok = (x1 >= kr + 1) & (x2 <= W - kr - 1) & (x2 - x1 <= geometry.max_width_px[rows] + 1.0)
+    if not np.any(ok):
+        return _empty_candidates(R)
+    rows, x1, x2, sv = rows[ok], x1[ok], x2[ok], sv[ok]
+    return _pack(rows, x1, x2, sv / thr[rows], R, config.max_candidates_per_row)
+
+
+def _parabola(d: FloatArray, rows: IntArray, i: IntArray) -> FloatArray:
+    """Sub-pixel offset of the extremum of d at (rows, i) from a parabola through 3 samples."""
+    W1 = d.shape[1] - 1
+    im, ip = np.clip(i - 1, 0, W1), np.clip(i + 1, 0, W1)
+    a, b, c = d[rows, im], d[rows, i], d[rows, ip]
+    den = a - 2.0 * b + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        off = np.where(np.abs(den) > 1e-9, 0.5 * (a - c) / den, 0.0)
+    return np.clip(off, -0.5, 0.5)
+
+
+def _empty_candidates(R: int) -> Candidates:
+    z = np.zeros((R, 1))
+    return Candidates(z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((R, 1), dtype=bool))
+
+
+def _pack(rows: IntArray, x1: FloatArray, x2: FloatArray, strength: FloatArray, R: int, cap: int) -> Candidates:
+    """Padded (R, C) layout, the ``cap`` strongest per row kept, left to right within a row."""
+    order = np.lexsort((-strength, rows))
+    rows, x1, x2, strength = rows[order], x1[order], x2[order], strength[order]
+    starts = np.searchsorted(rows, np.arange(R))
+    rank = np.arange(len(rows)) - starts[rows]
+    keep = rank < cap
+    rows, x1, x2, strength, rank = rows[keep], x1[keep], x2[keep], strength[keep], rank[keep]
+    C = int(rank.max()) + 1 if len(rank) else 1
+    shape = (R, C)
+    left = np.full(shape, np.nan)
+    right = np.full(shape, np.nan)
+    st = np.zeros(shape)
+    left[rows, rank] = x1
+    right[rows, rank] = x2
+    st[rows, rank] = strength
+    present = st > 0
+    return Candidates((left + right) / 2.0, left, right, st, present)
+
+
+# -------------------------------------------------------------------------------------------
+# The statistical database
+
+
+class MarkStatistics:
+    """Conditional probabilities of road-mark positions, learned online from confident frames.
+
+    Tables (counts; probabilities are counts + 1 Laplace smoothing, normalised):
+
+    - ``prior[m, r, b]``: mark m seen in column bin b of scan row r: P(x_r).
+    - ``vertical[m, r, a, b]``: mark m in bin a on scan row r-1 (the row below, nearer) and in
+      bin b on row r: P(x_r | x_{r-1}). Row 0 (the nearest) has no row below and stays empty.
+    - ``temporal[m, r, j]``: the change ``x_r(t) - xhat_r(t-1) = j - T`` [scaled px] between the
+      column found now and the column the previous frame's road model predicted for row r:
+      P(x_r(t) | xhat_r(t-1)), assumed shift-invariant along the row (T = temporal range).
+
+    A table row (fixed m, r) whose total count exceeds ``forget_count`` is halved, so old
+    observations fade geometrically and the counts stay bounded.
+    """
+
+    def __init__(self, n_rows: int, width_px: int, config: MarkConfig) -> None:
+        self.n_rows = int(n_rows)
+        self.width_px = int(width_px)
+        self.bins = config.statistics_bins
+        self.scale = max(self.width_px / 320.0, 1e-9)
+        self.range = config.temporal_range_px
+        self.min_count = config.min_count
+        self.window_level = config.window_level
+        self.forget_count = config.forget_count
+        B, T = self.bins, self.range
+        self.prior = np.zeros((N_MARKS, self.n_rows, B))
+        self.vertical = np.zeros((N_MARKS, self.n_rows, B, B))
+        self.temporal = np.zeros((N_MARKS, self.n_rows, 2 * T + 1))
+        self.n_frames = 0
+        self._windows: tuple[FloatArray, FloatArray, BoolArray, FloatArray] | None = None
+
+    # -- lookups ----------------------------------------------------------------------------
+    def column_bin(self, u: FloatArray) -> IntArray:
+        return np.clip((np.nan_to_num(u) * (self.bins / self.width_px)).astype(np.int64), 0, self.bins - 1)
+
+    def temporal_windows(self) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
+        """(lo, hi, ready, probability table): the most probable window of the temporal change.
+
+        lo/hi [px] per (mark, row) bound the changes whose probability is at least
+        ``window_level`` of the mode's, widened by one cell; ``ready`` says the cell has enough
+        samples to be trusted. The probability table is (M, R, 2T+1), normalised per row.
+        """
+        if self._windows is None:
+            h = self.temporal
+            total = h.sum(axis=2)
+            ready = total >= self.min_count
+            peak = h.max(axis=2, keepdims=True)
+            inwin = h >= np.maximum(self.window_level * peak, 1.0)
+            n = h.shape[2]
+            first = np.argmax(inwin, axis=2)
+            last = n - 1 - np.argmax(inwin[..., ::-1], axis=2)
+            lo = (first - 1 - self.range) * self.scale
+            hi = (last + 1 - self.range) * self.scale
+            prob = (h + 1.0) / (total[..., None] + n)
+            self._windows = (lo.astype(np.float64), hi.astype(np.float64), ready, prob)
+        return self._windows
+
+    def vertical_ratio(self, mark: IntArray, row: IntArray, below_u: FloatArray, u: FloatArray) -> tuple[FloatArray, BoolArray]:
+        """P(x_r | x_{r-1}) / P(x_r) for picks on consecutive rows, and whether it is trusted."""
+        a = self.column_bin(below_u)
+        b = self.column_bin(u)
+        cell = self.vertical[mark, row, a]
+        n_cond = cell.sum(axis=-1)
+        p_cond = (cell[np.arange(len(b)), b] + 1.0) / (n_cond + self.bins)
+        pr = self.prior[mark, row]
+        p_prior = (pr[np.arange(len(b)), b] + 1.0) / (pr.sum(axis=-1) + self.bins)
+        return p_cond / p_prior, n_cond >= self.min_count
+
+    def prior_probability(self, u: FloatArray) -> FloatArray:
+        """P(x_r = bin(u) | mark) for columns u of shape (..., M, R); (..., M, R)."""
+        pr = self.prior
+        total = pr.sum(axis=2)
+        b = self.column_bin(u)
+        m_idx = np.arange(N_MARKS)[:, None]
+        r_idx = np.arange(self.n_rows)[None, :]
+        return (pr[m_idx, r_idx, b] + 1.0) / (total + self.bins)
+
+    # -- learning ---------------------------------------------------------------------------
+    def learn(self, columns: FloatArray, valid: BoolArray, predicted_prev: FloatArray | None) -> None:
+        """Add one confident frame: ``columns`` (M, R) found, ``predicted_prev`` (M, R) or None."""
+        m_idx, r_idx = np.nonzero(valid)
+        if len(m_idx) == 0:
+            return
+        u = columns[m_idx, r_idx]
+        b = self.column_bin(u)
+        np.add.at(self.prior, (m_idx, r_idx, b), 1.0)
+        below = valid[:, :-1] & valid[:, 1:]
+        vm, vr = np.nonzero(below)
+        if len(vm):
+            a = self.column_bin(columns[vm, vr])
+            bb = self.column_bin(columns[vm, vr + 1])
+            np.add.at(self.vertical, (vm, vr + 1, a, bb), 1.0)
+        if predicted_prev is not None:
+            pp = predicted_prev[m_idx, r_idx]
+            ok = np.isfinite(pp)
+            j = np.rint((u[ok] - pp[ok]) / self.scale).astype(np.int64) + self.range
+            inr = (j >= 0) & (j <= 2 * self.range)
+            np.add.at(self.temporal, (m_idx[ok][inr], r_idx[ok][inr], j[inr]), 1.0)
+        self.n_frames += 1
+        self._forget()
+        self._windows = None
+
+    def _forget(self) -> None:
+        for table in (self.prior, self.temporal):
+            tot = table.sum(axis=-1)
+            big = tot > self.forget_count
+            if np.any(big):
+                table[big] *= 0.5
+        tot = self.vertical.sum(axis=-1)
+        big = tot > self.forget_count
+        if np.any(big):
+            self.vertical[big] *= 0.5
+
+    @property
+    def n_samples(self) -> int:
+        """Total (decayed) number of mark observations in the prior."""
+        return int(self.prior.sum())
+
+    def ready_fraction(self) -> float:
+        """Fraction of (mark, row) cells whose temporal window is trusted."""
+        return float(np.mean(self.temporal_windows()[2]))
+
+    # -- persistence ------------------------------------------------------------------------
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """Named arrays for the knowledge base (float64 counts, plus a small header)."""
+        meta = np.array(
+            [STATISTICS_SCHEMA, self.n_rows, self.width_px, self.bins, self.range, self.n_frames],
+            dtype=np.int64,
+        )
+        return {
+            "meta": meta,
+            "prior": self.prior.copy(),
+            "vertical": self.vertical.copy(),
+            "temporal": self.temporal.copy(),
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray], config: MarkConfig) -> MarkStatistics:
+        """Restore; `KnowledgeError` when the arrays are damaged or from another set-up."""
+        try:
+            meta = np.asarray(arrays["meta"], dtype=np.int64)
+            prior = np.asarray(arrays["prior"], dtype=np.float64)
+            vertical = np.asarray(arrays["vertical"], dtype=np.float64)
+            temporal = np.asarray(arrays["temporal"], dtype=np.float64)
+        except KeyError as exc:
+            raise KnowledgeError(f"mark statistics: missing array {exc.args[0]!r}") from None
+        except (TypeError, ValueError) as exc:
+            raise KnowledgeError(f"mark statistics: unreadable array: {exc}") from None
+        if meta.shape != (6,) or meta[0] != STATISTICS_SCHEMA:
+            raise KnowledgeError(f"mark statistics: unsupported header {meta.tolist()!r}")
+        _, n_rows, width, bins, rng, n_frames = (int(v) for v in meta)
+        if bins != config.statistics_bins or rng != config.temporal_range_px:
+            raise KnowledgeError(
+                f"mark statistics were learned with {bins} bins / range {rng}, "
+                f"the configuration has {config.statistics_bins} / {config.temporal_range_px}"
+            )
+        if n_rows < 2 or width < 16:
+            raise KnowledgeError(f"mark statistics: impossible header {meta.tolist()!r}")
+        stats = cls(n_rows, width, config)
+        for name, arr, target in (("prior", prior, stats.prior), ("vertical", vertical, stats.vertical), ("temporal", temporal, stats.temporal)):
+            if arr.shape != target.shape:
+                raise KnowledgeError(f"mark statistics: {name} has shape {arr.shape}, expected {target.shape}")
+            if not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise KnowledgeError(f"mark statistics: {name} holds negative or non-finite counts")
+            target[...] = arr
+        stats.n_frames = n_frames
+        return stats
+
+
+# -------------------------------------------------------------------------------------------
+# The detector
+
+
+@dataclass(frozen=True)
+class MarkObservation:
+    """What the mark search found in one frame.
+
+    Arrays are (M, R): marks (left, centre, right) x scan rows (nearest first). Columns are
+    continuous image coordinates; NaN where a mark was not found.
+    """
+
+    rows_px: IntArray
+    columns_px: FloatArray
+    left_edge_px: FloatArray
+    right_edge_px: FloatArray
+    strength: FloatArray
+    valid: BoolArray
+    predicted_px: FloatArray
+    """The fitted road model's column for every mark and row (NaN out of view or without a fit)."""
+    fit: LaneFit | None
+    found: bool
+    guided: bool
+    """True when the statistical window search succeeded (no full search needed)."""
+    full_search: bool
+    confidence: float
+    """Fraction of the in-view solid-line cells supported, times the share of inlier picks."""
+    n_candidates: int
+
+
+class MarkDetector:
+    """Finds the road marks on the scan rows and fits the road model; stateful across frames.
+
+    ``reset()`` forgets the previous frame (a new episode or a jump) but keeps the learned
+    statistics. ``statistics`` may be shared/persisted.
+    """
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        config: MarkConfig | None = None,
+        lane: LaneGeometry | None = None,
+        statistics: MarkStatistics | None = None,
+        grid: HoughGrid | None = None,
+    ) -> None:
+        self.camera = camera
+        self.config = config or MarkConfig()
+        self.lane = lane or LaneGeometry()
+        self.geometry = ScanGeometry.build(camera, self.config, self.lane)
+        self.grid = grid or HoughGrid()
+        g = self.geometry
+        if statistics is None:
+            statistics = MarkStatistics(g.n_rows, g.width_px, self.config)
+        elif statistics.n_rows != g.n_rows or statistics.width_px != g.width_px:
+            raise PerceptionConfigError(
+                f"mark statistics for {statistics.n_rows} rows at {statistics.width_px} px do not fit "
+                f"{g.n_rows} scan rows at {g.width_px} px"
+            )
+        self.statistics = statistics
+        self._offsets = self.lane.offsets_m
+        self._solid = self.lane.solid
+        # a detection's lateral uncertainty: its pixel error on the ground, plus the road model's
+        # own error, which grows with distance (a curvature change the model cannot follow
+        # displaces the road by ~ rate * x^3 / 6); far rows then steer the curvature, not d
+        x_row = g.g0[:, 0] + g.g1[:, 0] * (g.width_px / 2.0)
+        self._sigma_m = np.hypot(
+            np.maximum(self.config.sigma_px * g.metres_per_px, 0.005), self.config.model_error_m * (x_row / 10.0) ** 2
+        )
+        self._gate_px = np.maximum(self.config.gate_m / g.metres_per_px, 3.0)
+        # the association gate follows the pixel error only: the model's own error is not a
+        # licence to accept a neighbouring mark on the far rows, where marks are few px apart
+        self._gate_m = np.maximum(self.config.gate_m, 3.0 * self.config.sigma_px * g.metres_per_px)
+        self.profile = self.config.profile
+        self._cold_prior = self.profile.prior(
+            0.0, self.config.curvature_std_1pm, self.config.curvature_slope_std_1pm, self.config.curvature_bend_std_1pm
+        )
+        self._prev_fit: LaneFit | None = None
+        self._prev_pred: FloatArray | None = None
+        self._travel_m: float | None = None
+        self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
+
+    def reset(self) -> None:
+        self._prev_fit = None
+        self._prev_pred = None
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _priors(self, tracking: bool) -> tuple[FloatArray, FloatArray]:
+        """Prior (mean, precision) of the curvature profile for the fit.
+
+        From scratch it is weak (any curvature a road may have, smoothly varying). While
+        tracking, each knot's mean is the previous frame's value: the road's curvature ahead
+        changes little in one frame, while the data alone separate a curvature from a heading
+        and an offset poorly — the road under the vehicle is not in view (the nearest visible
+        ground is metres ahead).
+        """
+        cfg = self.config
+        if tracking and self._prev_fit is not None:
+            knots = self._prev_fit.params[2:]
+            std = cfg.curvature_hold_std_1pm
+            if self._travel_m is not None:
+                t = np.arange(self.profile.n_knots) * self.profile.knot_spacing_m
+                knots = np.interp(t + self._travel_m, t, knots)
+                std = cfg.curvature_track_std_1pm
+            return self.profile.prior(knots, std, cfg.curvature_slope_std_1pm, cfg.curvature_bend_std_1pm)
+        return self._cold_prior
+
+    def _ground(self, cand: Candidates) -> tuple[FloatArray, FloatArray]:
+        g = self.geometry
+        x = g.g0[:, None, 0] + cand.centre_px * g.g1[:, None, 0]
+        y = g.g0[:, None, 1] + cand.centre_px * g.g1[:, None, 1]
+        return x, y
+
+    def _in_view(self, pred: FloatArray, margin: float = 2.0) -> BoolArray:
+        return np.isfinite(pred) & (pred >= margin) & (pred <= self.geometry.width_px - margin)
+
+    def _score(
+        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, FloatArray, IntArray, BoolArray, FloatArray]:
+        """Score hypotheses (H, 3) against the candidates: (score, support, label, inlier, pred).
+
+        Every candidate takes the label of its nearest mark curve; it supports it when within
+        the gate. A (mark, row) cell's support is its strongest supporter's strength (capped);
+        a solid mark in view on a row without support costs a penalty.
+        """
+        g = self.geometry
+        H = len(params)
+        basis = self.profile.basis(np.nan_to_num(x))
+        dist = np.abs(
+            mark_distance(
+                params[:, None, None, None, :], x[None, None], y[None, None], self._offsets[None, :, None, None],
+                self.profile, basis[None, None],
+            )
+        )  # (H, M, R, C)
+        label = np.argmin(dist, axis=1)  # (H, R, C)
+        dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
+        gate = np.broadcast_to(self._gate_m[:, None], x.shape)
+        inlier = cand.present[None] & (dmin <= gate[None])
+        s = np.where(inlier, np.minimum(cand.strength[None], 3.0), 0.0)
+        support = np.zeros((H, N_MARKS, g.n_rows))
+        hh, rr, cc = np.nonzero(inlier)
+        np.maximum.at(support, (hh, label[hh, rr, cc], rr), s[hh, rr, cc])
+        pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile)  # (H, M, R)
+        view = self._in_view(pred)
+        missing = view & (support == 0) & self._solid[None, :, None]
+        score = support.sum(axis=(1, 2)) - 1.0 * missing.sum(axis=(1, 2))
+        return score, support, label, inlier, pred
+
+    def _refine(
+        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray, rounds: int = 2
+    ) -> FloatArray:
+        """Alternate labelling (nearest mark within the gate) and robust fitting, batched (H, 3)."""
+        sig = np.broadcast_to(self._sigma_m[:, None], x.shape).reshape(-1)
+        xf, yf = x.reshape(-1), y.reshape(-1)
+        xs, ys = np.nan_to_num(xf), np.nan_to_num(yf)
+        present = cand.present.reshape(-1)
+        gate2 = 2.0 * np.broadcast_to(self._gate_m[:, None], x.shape).reshape(-1)
+        basis = self.profile.basis(xs)
+        for _ in range(rounds):
+            dist = np.abs(
+                mark_distance(params[:, None, None, :], xs[None, None], ys[None, None], self._offsets[None, :, None], self.profile, basis[None, None])
+            )
+            label = np.argmin(dist, axis=1)  # (H, N)
+            dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
+            act = present[None] & (dmin <= gate2[None])
+            params, _, _ = fit_lane(
+                xs[None], ys[None], self._offsets[label], sig[None], params, self._cold_prior,
+                profile=self.profile, iterations=3, active=act, basis=basis[None],
+            )
+        return params
+
+    # -- the search -------------------------------------------------------------------------
+    def detect(self, bands: NDArray[np.float32], travel_m: float | None = None) -> MarkObservation:
+        """Marks of one frame from its scan-row bands (`scan_bands`).
+
+        ``travel_m``: distance driven since the previous frame, when known (speed x frame period
+        from the vehicle's odometry); it lets the road's curvature seen before carry over.
+        """
+        cfg = self.config
+        self._travel_m = None if travel_m is None or not math.isfinite(travel_m) else float(min(max(travel_m, 0.0), 10.0))
+        self.counters["frames"] += 1
+        can_guide = cfg.search != "full" and self._prev_pred is not None
+        low = cfg.window_threshold_ratio if can_guide else 1.0
+        weak = find_candidates(bands, self.geometry, cfg, low_ratio=low)
+        cand = weak.at_least(1.0) if low < 1.0 else weak
+        x, y = self._ground(weak)
+        result: tuple[FloatArray, BoolArray, IntArray, FloatArray, float] | None = None
+        guided = False
+        if can_guide:
+            result = self._guided(weak, x, y)
+            guided = result is not None
+            if guided:
+                cand = weak
+        full = False
+        if result is None:
+            full = True
+            result = self._full_search(cand, x, y)
+        if result is None:
+            self.counters["lost"] += 1
+            if full:
+                self.counters["full_search"] += 1
+            self._prev_fit = None
+            self._prev_pred = None
+            return self._observation(cand, None, None, None, None, False, guided, full, 0.0)
+        params, inl, pick, pred, confidence = result
+        self.counters["guided" if guided else "full_search"] += 1
+        return self._finish(cand, x, y, params, inl, pick, pred, confidence, guided, full)
+
+    def _guided(
+        self, cand: Candidates, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, BoolArray, IntArray, FloatArray, float] | None:
+        """Window search from the statistical database around the previous frame's prediction."""
+        assert self._prev_pred is not None and self._prev_fit is not None
+        stats = self.statistics
+        prev = self._prev_pred
+        view = self._in_view(prev, margin=-4.0)
+        gate = self._gate_px[None, :]
+        delta = cand.centre_px[None] - prev[:, :, None]  # (M, R, C)
+        lo = np.broadcast_to(-gate, prev.shape)
+        hi = np.broadcast_to(gate, prev.shape)
+        p = np.ones(delta.shape)
+        if self.config.use_statistics:
+            slo, shi, ready, prob = stats.temporal_windows()
+            lo = np.where(ready, slo, lo)
+            hi = np.where(ready, shi, hi)
+            j = np.clip(np.rint(np.nan_to_num(delta) / stats.scale).astype(np.int64) + stats.range, 0, 2 * stats.range)
+            p = np.where(ready[:, :, None], np.take_along_axis(prob, j, axis=2), 1.0 / (2 * stats.range + 1))
+        inwin = view[:, :, None] & cand.present[None] & (delta >= lo[:, :, None]) & (delta <= hi[:, :, None])
+        score = np.where(inwin, cand.strength[None] * p, 0.0)
+        pick = np.argmax(score, axis=2)  # (M, R)
+        best = np.take_along_axis(score, pick[:, :, None], axis=2)[:, :, 0]
+        valid = best > 0
+        # one candidate cannot be two marks: the less probable claim loses
+        for a, b in ((0, 1), (1, 2), (0, 2)):
+            clash = valid[a] & valid[b] & (pick[a] == pick[b])
+            if np.any(clash):
+                lose_a = clash & (best[a] < best[b])
+                valid[a] &= ~lose_a
+                valid[b] &= ~(clash & ~lose_a)
+        # vertical consistency: a pick improbable given the same mark's pick on the row below goes
+        u = np.take_along_axis(cand.centre_px, pick.T, axis=1).T  # (M, R)
+        both = valid[:, 1:] & valid[:, :-1]
+        mm, rr = np.nonzero(both)
+        if len(mm) and self.config.use_statistics:
+            ratio, trusted = stats.vertical_ratio(mm, rr + 1, u[mm, rr], u[mm, rr + 1])
+            bad = trusted & (ratio < 0.05)
+            valid[mm[bad], rr[bad] + 1] = False
+        if np.count_nonzero(valid) < self.config.min_points:
+            return None
+        r_idx = np.broadcast_to(np.arange(self.geometry.n_rows)[None, :], pick.shape)
+        px = x[r_idx, pick]
+        py = y[r_idx, pick]
+        sig = np.broadcast_to(self._sigma_m[None, :], pick.shape)
+        offs = np.broadcast_to(self._offsets[:, None], pick.shape)
+        params, f, z = fit_lane(
+            np.nan_to_num(px).ravel(), np.nan_to_num(py).ravel(), offs.ravel(), sig.ravel(),
+            self._prev_fit.params, self._priors(True), profile=self.profile, iterations=3, active=valid.ravel(),
+        )
+        gate = np.broadcast_to(self._gate_m[None, :], pick.shape).ravel()
+        inl = (valid.ravel() & (np.abs(f) <= gate)).reshape(pick.shape)
+        if np.count_nonzero(inl) < self.config.min_points:
+            return None
+        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        confidence = self._confidence(inl, pred, valid)
+        if not self._acceptable(params, inl, confidence):
+            return None
+        return params, inl, pick, pred, confidence
+
+    def _full_search(
+        self, cand: Candidates, x: FloatArray, y: FloatArray
+    ) -> tuple[FloatArray, BoolArray, IntArray, FloatArray, float] | None:
+        """Hough votes over every candidate, label-shifted twins, refinement, evidence scoring."""
+        if cand.count < self.config.min_points:
+            return None
+        pres = cand.present
+        w = np.minimum(cand.strength[pres], 3.0)
+        hyp = hough_hypotheses(x[pres], y[pres], w, self._offsets, self.grid, n_peaks=3, profile=self.profile)
+        spacing = self.lane.spacing_m
+        shift = np.zeros((3, self.profile.n_params))
+        shift[:, 0] = [0.0, -spacing, spacing]
+        hyps = (hyp[:, None, :] + shift[None]).reshape(-1, self.profile.n_params)
+        if self._prev_fit is not None:
+            hyps = np.vstack([hyps, self._prev_fit.params[None]])
+        if len(hyps) == 0:
+            return None
+        hyps = self._refine(hyps, cand, x, y)
+        score, support, label, inlier, pred = self._score(hyps, cand, x, y)
+        if self.config.use_statistics and self.statistics.n_samples > 0:
+            # the prior of mark positions breaks ties between labellings of the same lines
+            pp = self.statistics.prior_probability(pred)  # (H, M, R)
+            ratio = pp * self.statistics.bins
+            score = score + 0.5 * np.sum(np.where(support > 0, np.log(np.maximum(ratio, 1e-3)), 0.0), axis=(1, 2)) * min(
+                1.0, self.statistics.n_frames / 50.0
+            )
+        best = int(np.argmax(score))
+        params = hyps[best]
+        lab = label[best]
+        inl_c = inlier[best]
+        # per (mark, row) keep the strongest inlier candidate
+        strength = np.where(inl_c, cand.strength, 0.0)
+        pick = np.zeros((N_MARKS, self.geometry.n_rows), dtype=np.int64)
+        valid = np.zeros((N_MARKS, self.geometry.n_rows), dtype=bool)
+        for m in range(N_MARKS):
+            sm = np.where(lab == m, strength, 0.0)
+            pick[m] = np.argmax(sm, axis=1)
+            valid[m] = np.take_along_axis(sm, pick[m][:, None], axis=1)[:, 0] > 0
+        if np.count_nonzero(valid) < self.config.min_points:
+            return None
+        r_idx = np.broadcast_to(np.arange(self.geometry.n_rows)[None, :], pick.shape)
+        sig = np.broadcast_to(self._sigma_m[None, :], pick.shape)
+        offs = np.broadcast_to(self._offsets[:, None], pick.shape)
+        params, f, _ = fit_lane(
+            np.nan_to_num(x[r_idx, pick]).ravel(), np.nan_to_num(y[r_idx, pick]).ravel(), offs.ravel(), sig.ravel(),
+            params, self._cold_prior, profile=self.profile, iterations=3, active=valid.ravel(),
+        )
+        gate = np.broadcast_to(self._gate_m[None, :], pick.shape).ravel()
+        inl = (valid.ravel() & (np.abs(f) <= gate)).reshape(pick.shape)
+        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        confidence = self._confidence(inl, pred, valid)
+        if not self._acceptable(params, inl, confidence):
+            return None
+        return params, inl, pick, pred, confidence
+
+    def _confidence(self, inl: BoolArray, pred: FloatArray, valid: BoolArray) -> float:
+        view = self._in_view(pred) & self._solid[:, None]
+        n_view = int(np.count_nonzero(view))
+        seen = float(np.count_nonzero(inl & view)) / n_view if n_view else 0.0
+        share = float(np.count_nonzero(inl)) / max(int(np.count_nonzero(valid)), 1)
+        return seen * share
+
+    def _acceptable(self, params: FloatArray, inl: BoolArray, confidence: float) -> bool:
+        n_rows = int(np.count_nonzero(inl.any(axis=0)))
+        return (
+            int(np.count_nonzero(inl)) >= self.config.min_points
+            and n_rows >= self.config.min_rows
+            and confidence >= 0.3
+            and bool(np.all(np.abs(params[:3]) < 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])))
+        )
+
+    def _finish(
+        self,
+        cand: Candidates,
+        x: FloatArray,
+        y: FloatArray,
+        params: FloatArray,
+        inl: BoolArray,
+        pick: IntArray,
+        pred: FloatArray,
+        confidence: float,
+        guided: bool,
+        full: bool,
+    ) -> MarkObservation:
+        # final fit on the inliers only (the rejected picks no longer pull, even softly)
+        r_idx = np.broadcast_to(np.arange(self.geometry.n_rows)[None, :], pick.shape)
+        px, py = x[r_idx, pick], y[r_idx, pick]
+        sig = np.broadcast_to(self._sigma_m[None, :], pick.shape)
+        offs = np.broadcast_to(self._offsets[:, None], pick.shape)
+        params, f, z = fit_lane(
+            np.nan_to_num(px).ravel(), np.nan_to_num(py).ravel(), offs.ravel(), sig.ravel(),
+            params, self._priors(guided), profile=self.profile, iterations=2, active=inl.ravel(),
+        )
+        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        fr = f.reshape(pick.shape)[inl]
+        wr = 1.0 / sig[inl] ** 2
+        rms = float(np.sqrt(np.sum(wr * fr * fr) / np.sum(wr))) if len(fr) else 0.0
+        fit = LaneFit(
+            float(params[0]), float(params[1]), float(params[2]), rms,
+            int(np.count_nonzero(inl)), int(np.count_nonzero(inl.any(axis=0))), tuple(float(k) for k in params[2:]),
+        )
+        if self.config.use_statistics and confidence >= 0.6 and fit.n_points >= 2 * self.config.min_points:
+            cols = np.take_along_axis(cand.centre_px, pick.T, axis=1).T
+            self.statistics.learn(cols, inl, self._prev_pred)
+        self._prev_fit = fit
+        self._prev_pred = pred
+        return self._observation(cand, pick, inl, fit, pred, True, guided, full, confidence)
+
+    def _observation(
+        self,
+        cand: Candidates,
+        pick: IntArray | None,
+        inl: BoolArray | None,
+        fit: LaneFit | None,
+        pred: FloatArray | None,
+        found: bool,
+        guided: bool,
+        full: bool,
+        confidence: float,
+    ) -> MarkObservation:
+        shape = (N_MARKS, self.geometry.n_rows)
+        if pick is None or inl is None:
+            nan = np.full(shape, np.nan)
+            return MarkObservation(
+                self.geometry.rows_px, nan, nan.copy(), nan.copy(), np.zeros(shape), np.zeros(shape, dtype=bool),
+                nan.copy() if pred is None else pred, fit, found, guided, full, confidence, cand.count,
+            )
+
+        def take(a: FloatArray) -> FloatArray:
+            return np.where(inl, np.take_along_axis(a, pick.T, axis=1).T, np.nan)
+
+        return MarkObservation(
+            self.geometry.rows_px,
+            take(cand.centre_px),
+            take(cand.left_px),
+            take(cand.right_px),
+            np.where(inl, np.take_along_axis(cand.strength, pick.T, axis=1).T, 0.0),
+            inl.copy(),
+            np.full(shape, np.nan) if pred is None else pred,
+            fit,
+            found,
+            guided,
+            full,
+            confidence,
+            cand.count,
+        )
