@@ -63,6 +63,9 @@ class CameraModel:
     """Camera position ahead of the vehicle reference point (rear axle) [m]."""
     lateral_m: float = 0.0
     """Camera position to the left of the vehicle centre line [m]."""
+    homography: tuple[float, ...] | None = None
+    """Optional 3x3 (9 values, row-major) map from the ideal pinhole image to the observed one:
+    a camera filming a monitor sees the screen in slight perspective (`calibration`)."""
 
     def __post_init__(self) -> None:
         def fail(name: str, why: str) -> None:
@@ -75,8 +78,16 @@ class CameraModel:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
                 fail(name, "must be an integer")
             object.__setattr__(self, name, int(value))
+        if self.homography is not None:
+            try:
+                hom = np.asarray(self.homography, dtype=np.float64).reshape(3, 3)
+            except (TypeError, ValueError):
+                fail("homography", "must be 9 numbers (a 3x3 matrix, row-major)")
+            if not np.all(np.isfinite(hom)) or abs(np.linalg.det(hom)) < 1e-9:
+                fail("homography", "must be a finite, invertible 3x3 matrix")
+            object.__setattr__(self, "homography", tuple(float(v) for v in (hom / hom[2, 2]).ravel()))
         for f in fields(self):
-            if f.name in ("width_px", "height_px"):
+            if f.name in ("width_px", "height_px", "homography"):
                 continue
             value = getattr(self, f.name)
             if value is None and f.name in ("focal_length_px", "cx_px", "cy_px"):
@@ -140,10 +151,30 @@ class CameraModel:
             t = np.where(denom > 1e-9, self.height_m / np.where(denom > 1e-9, denom, 1.0), np.nan)
         return t * (cp - a * sp), -t * b
 
-    def ground_of_pixel(self, u: ArrayLike, v: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Vehicle-frame ground point (x forward, y left) [m] of image point (u, v); NaN above the horizon."""
+    @property
+    def homography_matrix(self) -> FloatArray | None:
+        return None if self.homography is None else np.asarray(self.homography).reshape(3, 3)
+
+    def ideal_of_observed(self, u: ArrayLike, v: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Observed image point -> ideal pinhole image point (identity without a homography)."""
         uu = np.asarray(u, dtype=np.float64)
         vv = np.asarray(v, dtype=np.float64)
+        hom = self.homography_matrix
+        if hom is None:
+            return uu, vv
+        return _apply(np.asarray(np.linalg.inv(hom), dtype=np.float64), uu, vv)
+
+    def observed_of_ideal(self, u: ArrayLike, v: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        uu = np.asarray(u, dtype=np.float64)
+        vv = np.asarray(v, dtype=np.float64)
+        hom = self.homography_matrix
+        if hom is None:
+            return uu, vv
+        return _apply(hom, uu, vv)
+
+    def ground_of_pixel(self, u: ArrayLike, v: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Vehicle-frame ground point (x forward, y left) [m] of image point (u, v); NaN above the horizon."""
+        uu, vv = self.ideal_of_observed(u, v)
         fwd, left = self._camera_ground(uu, vv)
         yaw = math.radians(self.yaw_deg)
         cy, sy = math.cos(yaw), math.sin(yaw)
@@ -156,10 +187,22 @@ class CameraModel:
         so the ground point is affine in u. NaN for rows at or above the horizon.
         """
         vv = np.asarray(v, dtype=np.float64)
-        x0, y0 = self.ground_of_pixel(np.zeros_like(vv), vv)
-        x1, y1 = self.ground_of_pixel(np.ones_like(vv), vv)
-        g0 = np.stack([x0, y0], axis=-1)
-        g1 = np.stack([x1 - x0, y1 - y0], axis=-1)
+        if self.homography is None:
+            x0, y0 = self.ground_of_pixel(np.zeros_like(vv), vv)
+            x1, y1 = self.ground_of_pixel(np.ones_like(vv), vv)
+            g0 = np.stack([x0, y0], axis=-1)
+            g1 = np.stack([x1 - x0, y1 - y0], axis=-1)
+            return g0, g1
+        # through a homography the map along a row is projective; its least-squares affine fit
+        # over the row deviates by a fraction of a pixel for the slight perspective of a monitor
+        us = np.linspace(0.0, float(self.width_px), 9)
+        gx, gy = self.ground_of_pixel(us[None, :] + 0.0 * vv.reshape(-1, 1), np.broadcast_to(vv.reshape(-1, 1), (vv.size, 9)))
+        A = np.stack([np.ones_like(us), us], axis=1)
+        pinv = np.linalg.pinv(A)
+        cx = gx @ pinv.T
+        cy = gy @ pinv.T
+        g0 = np.stack([cx[:, 0], cy[:, 0]], axis=-1).reshape(vv.shape + (2,))
+        g1 = np.stack([cx[:, 1], cy[:, 1]], axis=-1).reshape(vv.shape + (2,))
         return g0, g1
 
     def metres_per_px(self, v: ArrayLike) -> FloatArray:
@@ -187,7 +230,7 @@ class CameraModel:
             zs = np.where(ok, zc, 1.0)
             u = np.where(ok, self.principal_u_px + f * (-left) / zs, np.nan)
             v = np.where(ok, self.principal_v_px + f * yc / zs, np.nan)
-        return u, v
+        return self.observed_of_ideal(u, v)
 
     def row_of_distance(self, distance_m: ArrayLike) -> FloatArray:
         """Image row (continuous) that sees the ground ``distance_m`` ahead of the camera, on its axis."""
@@ -213,7 +256,10 @@ class CameraModel:
 
     def to_mapping(self) -> dict[str, Any]:
         """A TOML-ready table (None fields left out)."""
-        return {k: v for k, v in asdict(self).items() if v is not None}
+        out = {k: v for k, v in asdict(self).items() if v is not None}
+        if self.homography is not None:
+            out["homography"] = list(self.homography)
+        return out
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> CameraModel:
@@ -245,6 +291,11 @@ class CameraModel:
             return cls.from_mapping(section)
         except PerceptionConfigError as exc:
             raise PerceptionConfigError(f"{p}: {exc}") from exc
+
+
+def _apply(hom: FloatArray, u: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    w = hom[2, 0] * u + hom[2, 1] * v + hom[2, 2]
+    return (hom[0, 0] * u + hom[0, 1] * v + hom[0, 2]) / w, (hom[1, 0] * u + hom[1, 1] * v + hom[1, 2]) / w
 
 
 # -------------------------------------------------------------------------------------------

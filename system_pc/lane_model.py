@@ -461,3 +461,71 @@ def hough_hypotheses(
             if lo < hi:
                 work[max(ki - 2, 0) : ki + 3, max(pi - 3, 0) : pi + 4, lo:hi] = 0.0
     return np.asarray(out, dtype=np.float64).reshape(-1, profile.n_params)
+
+
+# -------------------------------------------------------------------------------------------
+# Lean single-hypothesis versions for the tracking path (a few hundred microseconds a frame)
+
+
+def fit_single(
+    x: FloatArray,
+    y: FloatArray,
+    offset: FloatArray,
+    sigma_m: FloatArray,
+    basis: FloatArray,
+    init: FloatArray,
+    prior: tuple[FloatArray, FloatArray],
+    *,
+    iterations: int = 3,
+    huber: float = 2.0,
+    tukey: float = 4.5,
+) -> tuple[FloatArray, FloatArray]:
+    """`fit_lane` for one hypothesis over the active points only (1-D arrays): (params, f)."""
+    p = np.asarray(init, dtype=np.float64).copy()
+    n, P = len(x), len(p)
+    mu, lam = prior
+    lam_d = lam + np.eye(P) * 1e-6
+    inv_s = 1.0 / sigma_m
+    w0 = inv_s * inv_s
+    q = (x * x + y * y - offset * offset) / 2.0
+    lim = np.concatenate([PARAM_LIMITS_DPSI, np.full(P - 2, CURVATURE_LIMIT_1PM)])
+    J = np.empty((n, P))
+    f = np.zeros(n)
+    for it in range(iterations + 1):
+        d, psi = float(p[0]), float(p[1])
+        sp, cp = math.sin(psi), math.cos(psi)
+        k = basis @ p[2:]
+        lat = x * sp + y * cp
+        f = k * (q + d * lat + d * d / 2.0) - lat - d + offset
+        if it == iterations:
+            break
+        J[:, 0] = k * (lat + d) - 1.0
+        J[:, 1] = (k * d - 1.0) * (x * cp - y * sp)
+        np.multiply((q + d * lat + d * d / 2.0)[:, None], basis, out=J[:, 2:])
+        z = np.abs(f) * inv_s
+        if 2 * it < iterations:
+            rw = np.minimum(1.0, huber / np.maximum(z, 1e-12))
+        else:
+            rw = np.square(np.maximum(1.0 - np.square(z / tukey), 0.0))
+        Jw = J * (w0 * rw)[:, None]
+        A = Jw.T @ J + lam_d
+        b = Jw.T @ f + lam @ (p - mu)
+        p = np.clip(p - np.linalg.solve(A, b), -lim, lim)
+    return p, f
+
+
+def predict_rows(
+    params: FloatArray, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray
+) -> FloatArray:
+    """`predict_columns` for one hypothesis when every row lies at one distance (camera without
+    yaw): the effective curvature is one number per row, ``row_basis @ knots``. Shape (M, R)."""
+    d, psi = float(params[0]), float(params[1])
+    n0, n1 = math.sin(psi), math.cos(psi)
+    k = row_basis @ params[2:]
+    gx0, gy0, gx1, gy1 = g0[:, 0], g0[:, 1], g1[:, 0], g1[:, 1]
+    a = k * (gx1 * gx1 + gy1 * gy1) / 2.0
+    b = k * (gx0 * gx1 + gy0 * gy1) - (1.0 - k * d) * (gx1 * n0 + gy1 * n1)
+    c0 = k * (gx0 * gx0 + gy0 * gy0) / 2.0 - (1.0 - k * d) * (gx0 * n0 + gy0 * n1) - d + k * d * d / 2.0
+    o = offsets[:, None]
+    c = c0 + o - k * o * o / 2.0
+    return _stable_root(np.broadcast_to(a, c.shape), np.broadcast_to(b, c.shape), c)

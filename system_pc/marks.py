@@ -47,9 +47,11 @@ from system_pc.lane_model import (
     LaneFit,
     LaneGeometry,
     fit_lane,
+    fit_single,
     hough_hypotheses,
     mark_distance,
     predict_columns,
+    predict_rows,
 )
 
 FloatArray = NDArray[np.float64]
@@ -83,6 +85,12 @@ class MarkConfig:
     - ``sigma_px``: assumed 1-sigma column error of a detection (weights of the fit).
     - ``model_error_m``: lateral error of the road model 10 m ahead [m], growing with the square
       of the distance (weights far rows down: they mostly inform the curvature).
+    - ``motion_prior``: while tracking, the fit also has a prior on offset and heading: the
+      previous frame's, moved by the distance travelled (offset += s sin(psi), heading -=
+      curvature s), with spreads ``offset_step_std_m`` and ``heading_step_std_rad`` for what the
+      unknown steering did in one frame. A Kalman-style blend of frames: the analog link's
+      per-frame picture wander averages out. Only when the distance travelled is known (without
+      odometry the offset's motion is unknown and such a prior would only lag).
     - ``curvature_knot_m`` / ``curvature_knots``: the road's curvature ahead is piecewise linear
       over this many knots this far apart (`lane_model.CurvatureProfile`).
     - ``curvature_std_1pm``: prior spread of a knot's curvature from scratch. While tracking it
@@ -120,6 +128,9 @@ class MarkConfig:
     sigma_px: float = 0.7
     gate_m: float = 0.35
     model_error_m: float = 0.05
+    motion_prior: bool = True
+    offset_step_std_m: float = 0.03
+    heading_step_std_rad: float = 0.02
     curvature_knot_m: float = 6.0
     curvature_knots: int = 5
     curvature_std_1pm: float = 0.05
@@ -161,6 +172,10 @@ class MarkConfig:
                 if value not in ("even", "odd", "both"):
                     fail(f.name, "must be 'even', 'odd' or 'both'")
                 continue
+            if f.name == "motion_prior":
+                if not isinstance(value, bool):
+                    fail(f.name, "must be true or false")
+                continue
             if f.name == "search":
                 if value not in SEARCH_MODES:
                     fail(f.name, f"must be one of {', '.join(SEARCH_MODES)}")
@@ -197,7 +212,7 @@ class MarkConfig:
             fail("window_level", "must be in (0, 1)")
         if self.min_points < 3 or self.min_rows < 2:
             fail("min_points", "need min_points >= 3 and min_rows >= 2")
-        for name in ("model_error_m", "curvature_std_1pm", "curvature_track_std_1pm", "curvature_hold_std_1pm", "curvature_slope_std_1pm", "curvature_bend_std_1pm"):
+        for name in ("offset_step_std_m", "heading_step_std_rad", "model_error_m", "curvature_std_1pm", "curvature_track_std_1pm", "curvature_hold_std_1pm", "curvature_slope_std_1pm", "curvature_bend_std_1pm"):
             if getattr(self, name) <= 0:
                 fail(name, "must be > 0")
         CurvatureProfile(self.curvature_knot_m, self.curvature_knots)
@@ -250,6 +265,14 @@ class ScanGeometry:
     """Widest plausible mark on each row [px] (slanted marks cross a row wider)."""
     width_px: int
     height_px: int
+    index: dict[str, IntArray]
+    """Flat indices into the rows' cumulative sums for the box operators (precomputed)."""
+    fits: BoolArray
+    """Where the stripe operator fits inside the row (R, W+1)."""
+    dfits: BoolArray
+    """Where the edge operator fits inside the row (R, W+1)."""
+    row_basis: FloatArray | None
+    """Curvature basis at each row's distance (R, K) when rows are lines of constant distance."""
 
     @property
     def n_rows(self) -> int:
@@ -292,7 +315,26 @@ class ScanGeometry:
         flank = np.clip(np.rint(0.5 * mark_px) + 1, 2, max(2, w // 32)).astype(np.int64)
         gap = (stripe >= 3).astype(np.int64)
         wmax = np.minimum(np.maximum(4.0 * mark_px, mark_px + 6.0), w / 4.0)
-        return cls(rows, v, band, g0, g1, mpp, mark_px, op, stripe, flank, gap, wmax, w, h)
+        R = len(rows)
+        x = np.arange(w + 1)[None, :]
+        base = (np.arange(R) * (w + 1))[:, None]
+
+        def at(a: IntArray) -> IntArray:
+            return np.asarray(base + np.clip(a, 0, w), dtype=np.int64)
+
+        sw, fl, gp, k = stripe[:, None], flank[:, None], gap[:, None], op[:, None]
+        index = {
+            "in_a": at(x), "in_b": at(x + sw),
+            "l_a": at(x - gp - fl), "l_b": at(x - gp),
+            "r_a": at(x + sw + gp), "r_b": at(x + sw + gp + fl),
+            "d_m": at(x - k), "d_p": at(x + k),
+        }
+        fits = (x - gp - fl >= 0) & (x + sw + gp + fl <= w)
+        dfits = (x >= k) & (x <= w - k)
+        row_basis = None
+        if np.all(np.abs(g1[:, 0]) < 1e-12):
+            row_basis = config.profile.basis(g0[:, 0])
+        return cls(rows, v, band, g0, g1, mpp, mark_px, op, stripe, flank, gap, wmax, w, h, index, fits, dfits, row_basis)
 
 
 # -------------------------------------------------------------------------------------------
@@ -350,12 +392,6 @@ def scan_bands(image: NDArray[Any], geometry: ScanGeometry) -> NDArray[np.float3
     return lines
 
 
-def _box_sums(cs: FloatArray, a: IntArray, b: IntArray) -> FloatArray:
-    """Sum of I[a:b] per row from the row cumsum ``cs`` (R, W+1); a, b broadcast, clipped."""
-    W = cs.shape[1] - 1
-    return np.take_along_axis(cs, np.clip(b, 0, W), axis=1) - np.take_along_axis(cs, np.clip(a, 0, W), axis=1)
-
-
 def find_candidates(
     bands: NDArray[np.float32], geometry: ScanGeometry, config: MarkConfig, low_ratio: float = 1.0
 ) -> Candidates:
@@ -378,46 +414,47 @@ def find_candidates(
     `Candidates.strength` is relative to the full threshold.
     """
     R, W = bands.shape
-    cs = np.zeros((R, W + 1), dtype=np.float64)
-    np.cumsum(bands, axis=1, out=cs[:, 1:])
-    x = np.arange(W + 1)[None, :]
+    cs2 = np.zeros((R, W + 1), dtype=np.float64)
+    np.cumsum(bands, axis=1, out=cs2[:, 1:])
+    cs = cs2.ravel()
+    ix = geometry.index
     w = geometry.stripe_px[:, None]
     f = geometry.flank_px[:, None]
-    gap = geometry.gap_px[:, None]
-    inner = _box_sums(cs, x, x + w) / w
-    left = _box_sums(cs, x - gap - f, x - gap) / f
-    right = _box_sums(cs, x + w + gap, x + w + gap + f) / f
-    c_left = inner - left
-    c_right = inner - right
-    fits = (x - gap - f >= 0) & (x + w + gap + f <= W)
+    inner = (cs[ix["in_b"]] - cs[ix["in_a"]]) / w
+    c_left = inner - (cs[ix["l_b"]] - cs[ix["l_a"]]) / f
+    c_right = inner - (cs[ix["r_b"]] - cs[ix["r_a"]]) / f
+    fits = geometry.fits
     stripe = np.where(fits, np.minimum(c_left, c_right), 0.0)
-    sigma = 1.4826 * np.median(np.abs(np.where(fits, c_left, 0.0) - np.median(c_left, axis=1, keepdims=True)), axis=1)
-    level = np.median(bands, axis=1)
+    # robust row statistics from every 4th column (a median of 80 values is plenty, and cheap)
+    cl = np.sort(np.where(fits, c_left, 0.0)[:, ::4], axis=1)
+    mid = cl.shape[1] // 2
+    sigma = 1.4826 * np.sort(np.abs(cl - cl[:, mid : mid + 1]), axis=1)[:, mid]
+    level = np.sort(bands[:, ::4], axis=1)[:, bands[:, ::4].shape[1] // 2]
     thr = np.maximum(np.maximum(config.threshold_sigma * sigma, config.min_contrast_rel * level), 3.0)
     low = (thr * low_ratio)[:, None]
-    sl, sc, sr = stripe[:, :-2], stripe[:, 1:-1], stripe[:, 2:]
-    peak = (sc > low) & (sc >= sl) & (sc > sr)
+    sc = stripe[:, 1:-1]
+    peak = (sc > low) & (sc >= stripe[:, :-2]) & (sc > stripe[:, 2:])
     rows, px = np.nonzero(peak)
     if len(rows) == 0:
         return _empty_candidates(R)
     px = px + 1
     sv = stripe[rows, px]
     # non-maximum suppression: a slanted mark is wider than the box and may peak twice
-    wmax = geometry.max_width_px[rows]
-    order = np.lexsort((-sv, rows))
-    rows, px, sv, wmax = rows[order], px[order], sv[order], wmax[order]
-    same = (rows[:, None] == rows[None, :]) & (np.abs(px[:, None] - px[None, :]) < wmax[:, None] * 0.75)
-    stronger = np.tril(same, k=-1)  # earlier in the order = stronger within the row
-    keep = ~stronger.any(axis=1)
-    rows, px, sv = rows[keep], px[keep], sv[keep]
-    den = stripe[rows, px - 1] - 2.0 * sv + stripe[rows, px + 1]
+    if len(rows) > 1:
+        wmax = geometry.max_width_px[rows]
+        order = np.lexsort((-sv, rows))
+        rows, px, sv, wmax = rows[order], px[order], sv[order], wmax[order]
+        same = (rows[:, None] == rows[None, :]) & (np.abs(px[:, None] - px[None, :]) < wmax[:, None] * 0.75)
+        keep = ~np.tril(same, k=-1).any(axis=1)  # earlier in the order = stronger within the row
+        rows, px, sv = rows[keep], px[keep], sv[keep]
+    s_m, s_p = stripe[rows, px - 1], stripe[rows, px + 1]
+    den = s_m - 2.0 * sv + s_p
     with np.errstate(divide="ignore", invalid="ignore"):
-        dp = np.where(np.abs(den) > 1e-9, 0.5 * (stripe[rows, px - 1] - stripe[rows, px + 1]) / den, 0.0)
+        dp = np.where(np.abs(den) > 1e-9, 0.5 * (s_m - s_p) / den, 0.0)
     centre0 = px + np.clip(dp, -0.5, 0.5) + geometry.stripe_px[rows] / 2.0
     # edges from the box derivative, searched on both sides of the stripe
     k = geometry.operator_px[:, None]
-    d = (_box_sums(cs, x, x + k) - _box_sums(cs, x - k, x)) / k
-    d = np.where((x >= k) & (x <= W - k), d, 0.0)
+    d = np.where(geometry.dfits, (cs[ix["d_p"]] - 2.0 * cs[ix["in_a"]] + cs[ix["d_m"]]) / k, 0.0)
     reach = np.ceil(geometry.max_width_px[rows] / 2.0 + 1.0).astype(np.int64)
     L = int(reach.max())
     offs = np.arange(L + 1)[None, :]
@@ -425,14 +462,17 @@ def find_candidates(
     inreach = offs <= reach[:, None]
     li = np.clip(c_int - offs, 1, W - 1)
     ri = np.clip(c_int + offs, 1, W - 1)
-    dl_ = np.where(inreach, d[rows[:, None], li], -np.inf)
-    dr_ = np.where(inreach, -d[rows[:, None], ri], -np.inf)
-    e1i = li[np.arange(len(rows)), np.argmax(dl_, axis=1)]
-    e2i = ri[np.arange(len(rows)), np.argmax(dr_, axis=1)]
-    e1 = e1i + _parabola(d, rows, e1i)
-    e2 = e2i + _parabola(d, rows, e2i)
-    m1 = d[rows, e1i]
-    m2 = -d[rows, e2i]
+    dflat = d.ravel()
+    rbase = (rows * (W + 1))[:, None]
+    dl_ = np.where(inreach, dflat[rbase + li], -np.inf)
+    dr_ = np.where(inreach, -dflat[rbase + ri], -np.inf)
+    n = np.arange(len(rows))
+    e1i = li[n, np.argmax(dl_, axis=1)]
+    e2i = ri[n, np.argmax(dr_, axis=1)]
+    e1 = e1i + _parabola(dflat, rows * (W + 1), e1i, W)
+    e2 = e2i + _parabola(dflat, rows * (W + 1), e2i, W)
+    m1 = dflat[rows * (W + 1) + e1i]
+    m2 = -dflat[rows * (W + 1) + e2i]
     half = geometry.stripe_px[rows] / 2.0
     good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
     x1 = np.where(good, e1, centre0 - half)
@@ -446,11 +486,39 @@ def find_candidates(
     return _pack(rows, x1, x2, sv / thr[rows], R, config.max_candidates_per_row)
 
 
-def _parabola(d: FloatArray, rows: IntArray, i: IntArray) -> FloatArray:
-    """Sub-pixel offset of the extremum of d at (rows, i) from a parabola through 3 samples."""
-    W1 = d.shape[1] - 1
-    im, ip = np.clip(i - 1, 0, W1), np.clip(i + 1, 0, W1)
-    a, b, c = d[rows, im], d[rows, i], d[rows, ip]
+def _vertex2(v: FloatArray, j: IntArray, rows: IntArray) -> FloatArray:
+    """Sub-pixel offset of the maximum of v[rows, j] (v is 2-D) from a parabola (-inf safe)."""
+    n = v.shape[1]
+    b = v[rows, j]
+    a = v[rows, np.maximum(j - 1, 0)]
+    c = v[rows, np.minimum(j + 1, n - 1)]
+    fb = b > -np.inf
+    a = np.where((a > -np.inf) & fb, a, 0.0)
+    c = np.where((c > -np.inf) & fb, c, 0.0)
+    b = np.where(fb, b, 0.0)
+    den = a - 2.0 * b + c
+    okd = np.abs(den) > 1e-9
+    off = np.where(okd, 0.5 * (a - c) / np.where(okd, den, 1.0), 0.0)
+    return np.minimum(np.maximum(off, -0.5), 0.5)
+
+
+def _vertex(v: FloatArray, j: IntArray) -> FloatArray:
+    """Sub-pixel offset of the maximum of v (..., n) at index j (..., 1) from a parabola."""
+    n = v.shape[-1]
+    b = np.take_along_axis(v, j, axis=-1)[..., 0]
+    a = np.take_along_axis(v, np.maximum(j - 1, 0), axis=-1)[..., 0]
+    c = np.take_along_axis(v, np.minimum(j + 1, n - 1), axis=-1)[..., 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = np.where(np.isfinite(a), a, b)
+        c = np.where(np.isfinite(c), c, b)
+        den = a - 2.0 * b + c
+        off = np.where(np.abs(den) > 1e-9, 0.5 * (a - c) / den, 0.0)
+    return np.clip(np.nan_to_num(off), -0.5, 0.5)
+
+
+def _parabola(d: FloatArray, base: IntArray, i: IntArray, W: int) -> FloatArray:
+    """Sub-pixel offset of the extremum of flat d at row base + i from a parabola through 3 samples."""
+    a, b, c = d[base + np.maximum(i - 1, 0)], d[base + i], d[base + np.minimum(i + 1, W)]
     den = a - 2.0 * b + c
     with np.errstate(divide="ignore", invalid="ignore"):
         off = np.where(np.abs(den) > 1e-9, 0.5 * (a - c) / den, 0.0)
@@ -516,11 +584,15 @@ class MarkStatistics:
         self.vertical = np.zeros((N_MARKS, self.n_rows, B, B))
         self.temporal = np.zeros((N_MARKS, self.n_rows, 2 * T + 1))
         self.n_frames = 0
+        self.refresh_every = 8
+        self._pending = 0
         self._windows: tuple[FloatArray, FloatArray, BoolArray, FloatArray] | None = None
+        self._vertical: tuple[FloatArray, BoolArray] | None = None
 
     # -- lookups ----------------------------------------------------------------------------
     def column_bin(self, u: FloatArray) -> IntArray:
-        return np.clip((np.nan_to_num(u) * (self.bins / self.width_px)).astype(np.int64), 0, self.bins - 1)
+        b = (np.where(np.isfinite(u), u, 0.0) * (self.bins / self.width_px)).astype(np.int64)
+        return np.minimum(np.maximum(b, 0), self.bins - 1)
 
     def temporal_windows(self) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
         """(lo, hi, ready, probability table): the most probable window of the temporal change.
@@ -544,16 +616,21 @@ class MarkStatistics:
             self._windows = (lo.astype(np.float64), hi.astype(np.float64), ready, prob)
         return self._windows
 
+    def _vertical_tables(self) -> tuple[FloatArray, BoolArray]:
+        if self._vertical is None:
+            B = self.bins
+            n_cond = self.vertical.sum(axis=-1)
+            p_cond = (self.vertical + 1.0) / (n_cond[..., None] + B)
+            p_prior = (self.prior + 1.0) / (self.prior.sum(axis=-1, keepdims=True) + B)
+            self._vertical = (p_cond / p_prior[:, :, None, :], n_cond >= self.min_count)
+        return self._vertical
+
     def vertical_ratio(self, mark: IntArray, row: IntArray, below_u: FloatArray, u: FloatArray) -> tuple[FloatArray, BoolArray]:
         """P(x_r | x_{r-1}) / P(x_r) for picks on consecutive rows, and whether it is trusted."""
+        ratio, trusted = self._vertical_tables()
         a = self.column_bin(below_u)
         b = self.column_bin(u)
-        cell = self.vertical[mark, row, a]
-        n_cond = cell.sum(axis=-1)
-        p_cond = (cell[np.arange(len(b)), b] + 1.0) / (n_cond + self.bins)
-        pr = self.prior[mark, row]
-        p_prior = (pr[np.arange(len(b)), b] + 1.0) / (pr.sum(axis=-1) + self.bins)
-        return p_cond / p_prior, n_cond >= self.min_count
+        return ratio[mark, row, a, b], trusted[mark, row, a]
 
     def prior_probability(self, u: FloatArray) -> FloatArray:
         """P(x_r = bin(u) | mark) for columns u of shape (..., M, R); (..., M, R)."""
@@ -586,8 +663,20 @@ class MarkStatistics:
             inr = (j >= 0) & (j <= 2 * self.range)
             np.add.at(self.temporal, (m_idx[ok][inr], r_idx[ok][inr], j[inr]), 1.0)
         self.n_frames += 1
+        self._pending += 1
+        if self._pending >= self.refresh_every or self._windows is None:
+            self.refresh()
+
+    def refresh(self) -> None:
+        """Apply forgetting and recompute the derived windows and tables from the counts.
+
+        Done every ``refresh_every`` learned frames (the statistics move slowly; recomputing the
+        windows every frame would cost more than the search they guide).
+        """
+        self._pending = 0
         self._forget()
         self._windows = None
+        self._vertical = None
 
     def _forget(self) -> None:
         for table in (self.prior, self.temporal):
@@ -729,17 +818,34 @@ class MarkDetector:
         # licence to accept a neighbouring mark on the far rows, where marks are few px apart
         self._gate_m = np.maximum(self.config.gate_m, 3.0 * self.config.sigma_px * g.metres_per_px)
         self.profile = self.config.profile
-        self._cold_prior = self.profile.prior(
-            0.0, self.config.curvature_std_1pm, self.config.curvature_slope_std_1pm, self.config.curvature_bend_std_1pm
-        )
+        cfg_ = self.config
+        self._cold_prior = self.profile.prior(0.0, cfg_.curvature_std_1pm, cfg_.curvature_slope_std_1pm, cfg_.curvature_bend_std_1pm)
+        self._track_lam = self.profile.prior(0.0, cfg_.curvature_track_std_1pm, cfg_.curvature_slope_std_1pm, cfg_.curvature_bend_std_1pm)[1]
+        self._hold_lam = self.profile.prior(0.0, cfg_.curvature_hold_std_1pm, cfg_.curvature_slope_std_1pm, cfg_.curvature_bend_std_1pm)[1]
+        self._knot_t = np.arange(self.profile.n_knots) * self.profile.knot_spacing_m
         self._prev_fit: LaneFit | None = None
         self._prev_pred: FloatArray | None = None
         self._travel_m: float | None = None
+        self._thr: FloatArray | None = None
+        self._thr_age = 0
+        self._row_base = np.arange(g.n_rows) * (g.width_px + 1)
+        self._sub = np.arange(0, g.width_px + 1, 4)
+        self._reach = np.ceil(g.max_width_px / 2.0 + 1.0).astype(np.int64)
+        self._reach_offs = np.arange(int(self._reach.max()) + 1)
+        self._inreach = self._reach_offs[None, None, :] <= self._reach[None, :, None]
+        self._mr = np.arange(N_MARKS * g.n_rows)
+        rb = self._row_base[None, :, None]
+        sw, fl, gp = g.stripe_px[None, :, None], g.flank_px[None, :, None], g.gap_px[None, :, None]
+        self._track_index = {
+            "w": sw, "g": gp, "gf": gp + fl, "wg": sw + gp, "wgf": sw + gp + fl,
+            "sw": sw.astype(np.float64), "fl": fl.astype(np.float64), "start": rb, "end": rb + g.width_px,
+        }
         self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
 
     def reset(self) -> None:
         self._prev_fit = None
         self._prev_pred = None
+        self._thr = None
 
     # -- helpers ----------------------------------------------------------------------------
     def _priors(self, tracking: bool) -> tuple[FloatArray, FloatArray]:
@@ -751,15 +857,26 @@ class MarkDetector:
         and an offset poorly — the road under the vehicle is not in view (the nearest visible
         ground is metres ahead).
         """
-        cfg = self.config
         if tracking and self._prev_fit is not None:
-            knots = self._prev_fit.params[2:]
-            std = cfg.curvature_hold_std_1pm
+            cfg = self.config
+            prev = self._prev_fit
+            knots = prev.params[2:]
+            mu = np.zeros(self.profile.n_params)
             if self._travel_m is not None:
-                t = np.arange(self.profile.n_knots) * self.profile.knot_spacing_m
-                knots = np.interp(t + self._travel_m, t, knots)
-                std = cfg.curvature_track_std_1pm
-            return self.profile.prior(knots, std, cfg.curvature_slope_std_1pm, cfg.curvature_bend_std_1pm)
+                s = self._travel_m
+                knots = np.interp(self._knot_t + s, self._knot_t, knots)
+                lam = self._track_lam.copy()
+                # the vehicle moved s along its heading: offset and heading relative to the road
+                # change by s sin(psi) and -kappa s, plus what the (unknown) steering did
+                mu[0] = prev.lateral_offset_m + s * math.sin(prev.heading_error_rad)
+                mu[1] = prev.heading_error_rad - prev.curvature_1pm * s
+                if cfg.motion_prior:
+                    lam[0, 0] += 1.0 / cfg.offset_step_std_m**2
+                    lam[1, 1] += 1.0 / cfg.heading_step_std_rad**2
+            else:
+                lam = self._hold_lam
+            mu[2:] = knots
+            return mu, lam
         return self._cold_prior
 
     def _ground(self, cand: Candidates) -> tuple[FloatArray, FloatArray]:
@@ -836,92 +953,195 @@ class MarkDetector:
         cfg = self.config
         self._travel_m = None if travel_m is None or not math.isfinite(travel_m) else float(min(max(travel_m, 0.0), 10.0))
         self.counters["frames"] += 1
-        can_guide = cfg.search != "full" and self._prev_pred is not None
-        low = cfg.window_threshold_ratio if can_guide else 1.0
-        weak = find_candidates(bands, self.geometry, cfg, low_ratio=low)
-        cand = weak.at_least(1.0) if low < 1.0 else weak
-        x, y = self._ground(weak)
-        result: tuple[FloatArray, BoolArray, IntArray, FloatArray, float] | None = None
-        guided = False
-        if can_guide:
-            result = self._guided(weak, x, y)
-            guided = result is not None
-            if guided:
-                cand = weak
-        full = False
-        if result is None:
-            full = True
-            result = self._full_search(cand, x, y)
+        if cfg.search != "full" and self._prev_pred is not None:
+            obs = self._track(bands)
+            if obs is not None:
+                self.counters["guided"] += 1
+                return obs
+        self.counters["full_search"] += 1
+        cand = find_candidates(bands, self.geometry, cfg)
+        x, y = self._ground(cand)
+        result = self._full_search(cand, x, y)
         if result is None:
             self.counters["lost"] += 1
-            if full:
-                self.counters["full_search"] += 1
-            self._prev_fit = None
-            self._prev_pred = None
-            return self._observation(cand, None, None, None, None, False, guided, full, 0.0)
+            self.reset()
+            return self._observation(cand, None, None, None, None, False, False, True, 0.0)
         params, inl, pick, pred, confidence = result
-        self.counters["guided" if guided else "full_search"] += 1
-        return self._finish(cand, x, y, params, inl, pick, pred, confidence, guided, full)
+        return self._finish(cand, x, y, params, inl, pick, pred, confidence, False, True)
 
-    def _guided(
-        self, cand: Candidates, x: FloatArray, y: FloatArray
-    ) -> tuple[FloatArray, BoolArray, IntArray, FloatArray, float] | None:
-        """Window search from the statistical database around the previous frame's prediction."""
+    def _row_stats(self, cs: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
+        """Detection threshold per row from every 4th column (as `find_candidates`)."""
+        g, cfg = self.geometry, self.config
+        ix = g.index
+        sub = self._sub
+        inner = (cs[ix["in_b"][:, sub]] - cs[ix["in_a"][:, sub]]) / g.stripe_px[:, None]
+        cl = np.sort(np.where(g.fits[:, sub], inner - (cs[ix["l_b"][:, sub]] - cs[ix["l_a"][:, sub]]) / g.flank_px[:, None], 0.0), axis=1)
+        mid = cl.shape[1] // 2
+        sigma = 1.4826 * np.sort(np.abs(cl - cl[:, mid : mid + 1]), axis=1)[:, mid]
+        lv = np.sort(bands[:, ::4], axis=1)
+        level = lv[:, lv.shape[1] // 2]
+        return np.maximum(np.maximum(cfg.threshold_sigma * sigma, cfg.min_contrast_rel * level), 3.0)
+
+    def _track(self, bands: NDArray[np.float32]) -> MarkObservation | None:
+        """The guided search: each mark only inside its most probable window on each row.
+
+        Windows come from the statistical database (the learned distribution of the change
+        from the previous frame's prediction), or the fixed gate where a cell has not learned
+        enough yet (and always in ``search="tracking"`` mode). Only the windows are filtered,
+        a weaker mark is accepted there (``window_threshold_ratio``), picks improbable given the
+        same mark on the row below are dropped (vertical table), and the road model is refitted
+        from the previous frame's. None when that fails: the caller falls back to the full search.
+        """
         assert self._prev_pred is not None and self._prev_fit is not None
-        stats = self.statistics
+        g, cfg, stats = self.geometry, self.config, self.statistics
+        R, W = g.n_rows, g.width_px
         prev = self._prev_pred
-        view = self._in_view(prev, margin=-4.0)
-        gate = self._gate_px[None, :]
-        delta = cand.centre_px[None] - prev[:, :, None]  # (M, R, C)
-        lo = np.broadcast_to(-gate, prev.shape)
-        hi = np.broadcast_to(gate, prev.shape)
-        p = np.ones(delta.shape)
-        if self.config.use_statistics:
+        use = np.isfinite(prev) & (prev >= -4.0) & (prev <= W + 4.0)
+        lo = np.broadcast_to(-self._gate_px[None, :], prev.shape)
+        hi = np.broadcast_to(self._gate_px[None, :], prev.shape)
+        learned = cfg.use_statistics
+        if learned:
             slo, shi, ready, prob = stats.temporal_windows()
             lo = np.where(ready, slo, lo)
             hi = np.where(ready, shi, hi)
-            j = np.clip(np.rint(np.nan_to_num(delta) / stats.scale).astype(np.int64) + stats.range, 0, 2 * stats.range)
-            p = np.where(ready[:, :, None], np.take_along_axis(prob, j, axis=2), 1.0 / (2 * stats.range + 1))
-        inwin = view[:, :, None] & cand.present[None] & (delta >= lo[:, :, None]) & (delta <= hi[:, :, None])
-        score = np.where(inwin, cand.strength[None] * p, 0.0)
-        pick = np.argmax(score, axis=2)  # (M, R)
-        best = np.take_along_axis(score, pick[:, :, None], axis=2)[:, :, 0]
-        valid = best > 0
-        # one candidate cannot be two marks: the less probable claim loses
-        for a, b in ((0, 1), (1, 2), (0, 2)):
-            clash = valid[a] & valid[b] & (pick[a] == pick[b])
-            if np.any(clash):
-                lose_a = clash & (best[a] < best[b])
+        if np.count_nonzero(use & self._solid[:, None]) < cfg.min_rows:
+            return None
+        cs2 = np.zeros((R, W + 1))
+        np.cumsum(bands, axis=1, out=cs2[:, 1:])
+        cs = cs2.ravel()
+        # the rows' noise and brightness move slowly: their threshold is renewed every 4th frame
+        if self._thr is None or self._thr_age >= 4:
+            self._thr = self._row_stats(cs, bands)
+            self._thr_age = 0
+        self._thr_age += 1
+        thr = self._thr
+        # box starts x of the stripe operator whose centre x + w/2 lies in the window (+1 each side)
+        half_w = g.stripe_px / 2.0
+        pz = np.where(use, prev, 0.0)
+        x_lo = np.floor(pz + lo - half_w).astype(np.int64) - 1
+        x_hi = np.ceil(pz + hi - half_w).astype(np.int64) + 1
+        span = np.where(use, x_hi - x_lo + 1, 0)
+        n = int(span.max())
+        if n <= 2:
+            return None
+        xs = x_lo[:, :, None] + np.arange(n)  # (M, R, n)
+        ok = use[:, :, None] & (xs <= x_hi[:, :, None]) & (xs >= 0) & (xs <= W)
+        xc = np.minimum(np.maximum(xs, 0), W)
+        base = self._row_base[None, :, None]
+        xb = base + xc
+        ok &= g.fits.ravel()[xb]
+        ix = self._track_index
+        inner = (cs[np.minimum(xb + ix["w"], ix["end"])] - cs[xb]) / ix["sw"]
+        lft = (cs[np.maximum(xb - ix["g"], ix["start"])] - cs[np.maximum(xb - ix["gf"], ix["start"])]) / ix["fl"]
+        rgt = (cs[np.minimum(xb + ix["wgf"], ix["end"])] - cs[np.minimum(xb + ix["wg"], ix["end"])]) / ix["fl"]
+        S = np.where(ok, np.minimum(inner - lft, inner - rgt), -1e9)
+        if learned:
+            dj = np.rint((xs + half_w[None, :, None] - pz[:, :, None]) / stats.scale).astype(np.int64) + stats.range
+            dj = np.minimum(np.maximum(dj, 0), 2 * stats.range)
+            pr = prob.reshape(-1, prob.shape[2])[self._mr[:, None], dj.reshape(len(self._mr), n)].reshape(S.shape)
+            pr = np.where(ready[:, :, None], pr, 1.0)
+        else:
+            pr = 1.0
+        low = (thr * cfg.window_threshold_ratio)[None, :, None]
+        peak = np.zeros(S.shape, dtype=bool)
+        peak[:, :, 1:-1] = (S[:, :, 1:-1] >= S[:, :, :-2]) & (S[:, :, 1:-1] > S[:, :, 2:])
+        score = np.where(peak & (low <= S), S * pr, -1.0)
+        j = np.argmax(score, axis=2)
+        S2 = S.reshape(-1, n)
+        mr = self._mr
+        jf = j.ravel()
+        valid = (score.reshape(-1, n)[mr, jf] > 0).reshape(j.shape)
+        if np.count_nonzero(valid) < cfg.min_points:
+            return None
+        sv = S2[mr, jf].reshape(j.shape)
+        sm = S2[mr, np.maximum(jf - 1, 0)].reshape(j.shape)
+        sp = S2[mr, np.minimum(jf + 1, n - 1)].reshape(j.shape)
+        den = sm - 2.0 * sv + sp
+        okd = valid & (np.abs(den) > 1e-9)
+        dp = np.where(okd, 0.5 * (sm - sp) / np.where(okd, den, 1.0), 0.0)
+        centre0 = x_lo + j + np.minimum(np.maximum(dp, -0.5), 0.5) + half_w
+        # edges from the box derivative on both sides of the stripe
+        k = g.operator_px[None, :, None]
+        offs = self._reach_offs
+        c_int = np.rint(np.where(valid, centre0, 0.0)).astype(np.int64)[:, :, None]
+        li = np.minimum(np.maximum(c_int - offs, k), W - k)
+        ri = np.minimum(np.maximum(c_int + offs, k), W - k)
+        bli, bri = base + li, base + ri
+        dl = np.where(self._inreach, (cs[bli + k] - 2.0 * cs[bli] + cs[bli - k]) / k, -np.inf)
+        dr = np.where(self._inreach, -(cs[bri + k] - 2.0 * cs[bri] + cs[bri - k]) / k, -np.inf)
+        nl = dl.shape[2]
+        a1 = np.argmax(dl, axis=2).ravel()
+        a2 = np.argmax(dr, axis=2).ravel()
+        dl2, dr2 = dl.reshape(-1, nl), dr.reshape(-1, nl)
+        m1 = dl2[mr, a1].reshape(j.shape)
+        m2 = dr2[mr, a2].reshape(j.shape)
+        e1 = li.reshape(-1, nl)[mr, a1].reshape(j.shape) - _vertex2(dl2, a1, mr).reshape(j.shape)
+        e2 = ri.reshape(-1, nl)[mr, a2].reshape(j.shape) + _vertex2(dr2, a2, mr).reshape(j.shape)
+        good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
+        x1 = np.where(good, e1, centre0 - half_w)
+        x2 = np.where(good, e2, centre0 + half_w)
+        kr = g.operator_px[None, :]
+        valid &= (x1 >= kr + 1) & (x2 <= W - kr - 1)
+        centre = (x1 + x2) / 2.0
+        # one stripe cannot be two marks: the weaker claim loses
+        strength = np.where(valid, sv / thr[None, :], 0.0)
+        near = np.abs(centre[:, None, :] - centre[None, :, :]) < 1.0
+        if np.count_nonzero(near & valid[:, None, :] & valid[None, :, :]) > 3 * R:
+            for a, b in ((0, 1), (1, 2), (0, 2)):
+                clash = valid[a] & valid[b] & (np.abs(centre[a] - centre[b]) < 1.0)
+                lose_a = clash & (strength[a] < strength[b])
                 valid[a] &= ~lose_a
                 valid[b] &= ~(clash & ~lose_a)
-        # vertical consistency: a pick improbable given the same mark's pick on the row below goes
-        u = np.take_along_axis(cand.centre_px, pick.T, axis=1).T  # (M, R)
-        both = valid[:, 1:] & valid[:, :-1]
-        mm, rr = np.nonzero(both)
-        if len(mm) and self.config.use_statistics:
-            ratio, trusted = stats.vertical_ratio(mm, rr + 1, u[mm, rr], u[mm, rr + 1])
-            bad = trusted & (ratio < 0.05)
-            valid[mm[bad], rr[bad] + 1] = False
-        if np.count_nonzero(valid) < self.config.min_points:
+        if learned:
+            both = valid[:, 1:] & valid[:, :-1]
+            mm, rr = np.nonzero(both)
+            if len(mm):
+                ratio, trusted = stats.vertical_ratio(mm, rr + 1, centre[mm, rr], centre[mm, rr + 1])
+                bad = trusted & (ratio < 0.05)
+                valid[mm[bad], rr[bad] + 1] = False
+        if np.count_nonzero(valid) < cfg.min_points:
             return None
-        r_idx = np.broadcast_to(np.arange(self.geometry.n_rows)[None, :], pick.shape)
-        px = x[r_idx, pick]
-        py = y[r_idx, pick]
-        sig = np.broadcast_to(self._sigma_m[None, :], pick.shape)
-        offs = np.broadcast_to(self._offsets[:, None], pick.shape)
-        params, f, z = fit_lane(
-            np.nan_to_num(px).ravel(), np.nan_to_num(py).ravel(), offs.ravel(), sig.ravel(),
-            self._prev_fit.params, self._priors(True), profile=self.profile, iterations=3, active=valid.ravel(),
-        )
-        gate = np.broadcast_to(self._gate_m[None, :], pick.shape).ravel()
-        inl = (valid.ravel() & (np.abs(f) <= gate)).reshape(pick.shape)
-        if np.count_nonzero(inl) < self.config.min_points:
+        # fit from the previous frame's road, on the picks
+        mi, ri_ = np.nonzero(valid)
+        u = centre[mi, ri_]
+        px = g.g0[ri_, 0] + u * g.g1[ri_, 0]
+        py = g.g0[ri_, 1] + u * g.g1[ri_, 1]
+        sig = self._sigma_m[ri_]
+        offs_m = self._offsets[mi]
+        basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)
+        params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, self._priors(True), iterations=2)
+        inl_pts = np.abs(f) <= self._gate_m[ri_]
+        if np.count_nonzero(inl_pts) < cfg.min_points:
             return None
-        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        if not np.all(inl_pts):
+            params, f = fit_single(
+                px[inl_pts], py[inl_pts], offs_m[inl_pts], sig[inl_pts], basis[inl_pts], params, self._priors(True), iterations=1,
+            )
+        inl = np.zeros(valid.shape, dtype=bool)
+        inl[mi[inl_pts], ri_[inl_pts]] = True
+        if g.row_basis is not None:
+            pred = predict_rows(params, self._offsets, g.g0, g.g1, g.row_basis)
+        else:
+            pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile)
         confidence = self._confidence(inl, pred, valid)
         if not self._acceptable(params, inl, confidence):
             return None
-        return params, inl, pick, pred, confidence
+        fr = f if np.all(inl_pts) else f
+        w = 1.0 / sig[inl_pts] ** 2
+        rms = float(np.sqrt(np.sum(w * fr * fr) / np.sum(w))) if len(fr) == int(np.count_nonzero(inl_pts)) else 0.0
+        fit = LaneFit(
+            float(params[0]), float(params[1]), float(params[2]), rms,
+            int(np.count_nonzero(inl)), int(np.count_nonzero(inl.any(axis=0))), tuple(float(v) for v in params[2:]),
+        )
+        cols = np.where(inl, centre, np.nan)
+        if learned and confidence >= 0.6 and fit.n_points >= 2 * cfg.min_points:
+            stats.learn(cols, inl, self._prev_pred)
+        self._prev_fit = fit
+        self._prev_pred = pred
+        return MarkObservation(
+            g.rows_px, cols, np.where(inl, x1, np.nan), np.where(inl, x2, np.nan), np.where(inl, strength, 0.0),
+            inl, pred, fit, True, True, False, confidence, int(np.count_nonzero(valid)),
+        )
 
     def _full_search(
         self, cand: Candidates, x: FloatArray, y: FloatArray
