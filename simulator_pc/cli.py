@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from bridge.errors import BridgeError
 from simulator_pc.baseline import PurePursuit
 from simulator_pc.camera import CameraConfig
 from simulator_pc.errors import SimulatorError
@@ -91,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--height", type=int, default=240)
     r.add_argument("--no-progress", action="store_true")
     r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    from simulator_pc import process
+
+    process.add_subparser(sub)
     return p
 
 
@@ -111,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(summary))
             return 0
         return int(args.run(args))
-    except (SimulatorError, ValueError, OSError) as exc:
+    except (SimulatorError, BridgeError, ValueError, OSError) as exc:
         if args.debug:
             raise
         print(f"simulator-pc: error: {exc}", file=sys.stderr)

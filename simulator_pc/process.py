@@ -1,0 +1,344 @@
+"""``simulator-pc run``: the Simulator-PC process on the links.
+
+Every frame: render the camera picture, pass it through the analog link model, JPEG-encode it
+with its header and publish it on the zenoh video channel; publish the ground-truth telemetry;
+send VEHICLE_STATE on CAN; then apply the steering that came back over CAN through the EPS
+(checks, clamp, rate limit, watchdog) and step the vehicle.
+
+Modes (DESIGN.md, wire contracts):
+
+* ``lockstep``: frame N+1 is rendered only after the STEERING_CMD answering frame N arrived, or
+  after ``lockstep_timeout_s`` (counted). The EPS runs on simulation time, so its watchdog
+  trips after 100 ms of *simulated* driving without commands.
+* ``realtime``: a fixed frame rate (25 fps PAL by default) on the wall clock; commands apply
+  when they arrive; the EPS runs on the wall clock.
+
+It prints ``simulator-pc ready`` once its zenoh listener and CAN bus are open, and a summary
+(``--json``: one JSON line, last on stdout) when it stops: after ``--max-frames`` or on
+SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from simulator_pc.errors import ConfigError
+from simulator_pc.road import BUILTIN_TRACKS, resolve_track
+from simulator_pc.simulation import SimConfig, Simulation
+from simulator_pc.vehicle import PRESETS, vehicle_preset
+
+
+@dataclass(frozen=True)
+class SimulatorPcConfig:
+    """Settings of the Simulator-PC process. Precedence: defaults < TOML [simulator] < CLI."""
+
+    track: str = "gentle"
+    vehicle: str = "compact"
+    mode: str = "lockstep"
+    fps: float = 25.0
+    """Frame rate in real-time mode [frames/s]; also sets the simulation step 1/fps [s]."""
+    lockstep_timeout_s: float = 0.5
+    noise: str = "svideo"
+    jpeg_quality: int = 85
+    seed: int = 0
+    random_start: bool = True
+    width_px: int = 320
+    height_px: int = 240
+    color: str = "bgr"
+    max_frames: int = 0
+    """Stop after this many frames (0 = run until signalled)."""
+    vehicle_id: str = "ego"
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    zenoh_allow_remote: bool = False
+    watchdog_s: float = 0.1
+    corrupt_fraction: float = 0.0
+    """Fault injection: this fraction of frames is published with corrupted JPEG bytes."""
+    status_period_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("lockstep", "realtime"):
+            raise ConfigError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
+        if not (1.0 <= self.fps <= 1000.0):
+            raise ConfigError(f"fps must be in [1, 1000], got {self.fps}")
+        if not (0.0 <= self.corrupt_fraction <= 1.0):
+            raise ConfigError(f"corrupt_fraction must be in [0, 1], got {self.corrupt_fraction}")
+        if self.vehicle not in PRESETS:
+            raise ConfigError(f"vehicle must be one of {', '.join(PRESETS)}, got {self.vehicle!r}")
+        if not (1 <= self.jpeg_quality <= 100):
+            raise ConfigError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+
+    @classmethod
+    def resolve(cls, toml_path: str | None, overrides: dict[str, Any]) -> SimulatorPcConfig:
+        values: dict[str, Any] = {}
+        names = {f.name: f for f in fields(cls)}
+        if toml_path:
+            try:
+                data = tomllib.loads(Path(toml_path).read_text(encoding="utf-8"))
+            except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise ConfigError(f"{toml_path}: cannot read config: {exc}") from exc
+            table = data.get("simulator", {})
+            if not isinstance(table, dict):
+                raise ConfigError(f"{toml_path}: [simulator] must be a table")
+            for key, value in table.items():
+                if key not in names:
+                    raise ConfigError(f"{toml_path}: unknown field 'simulator.{key}'")
+                values[key] = value
+        values.update({k: v for k, v in overrides.items() if v is not None and k in names})
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(str(exc)) from exc
+
+
+def _percentile(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+class SimulatorPc:
+    """The process's state; `run()` is the frame loop."""
+
+    def __init__(self, config: SimulatorPcConfig, can_config: Any, runlog: Any | None = None) -> None:
+        from bridge.noise import AnalogLink, NoiseConfig
+        from simulator_pc.camera import CameraConfig
+        from simulator_pc.eps import Eps
+
+        self.config = config
+        self.can_config = can_config
+        self.road = resolve_track(config.track)
+        self.params = vehicle_preset(config.vehicle)
+        cam = CameraConfig(width_px=config.width_px, height_px=config.height_px, color=config.color)
+        self.sim = Simulation(self.road, self.params, cam, SimConfig(dt_s=1.0 / config.fps, random_start=config.random_start))
+        self.rng = np.random.default_rng(config.seed)
+        self.sim.reset(np.random.default_rng(config.seed))
+        self.link = AnalogLink(NoiseConfig.preset(config.noise), np.random.default_rng(config.seed + 1))
+        self._lockstep = config.mode == "lockstep"
+        clock = (lambda: self.sim.sim_time_s + self._episode_time_base) if self._lockstep else time.monotonic
+        self._episode_time_base = 0.0
+        self.eps = Eps(self.params.max_steer_rad, self.params.steer_rate_limit_radps, config.watchdog_s, clock=clock)
+        self.runlog = runlog
+        self.stop_requested = False
+        self.frames = 0
+        self.lockstep_timeouts = 0
+        self.corrupted = 0
+        self.episodes = 1
+        self.laps = 0
+        self.offroad_events = 0
+        self.latency_ms: list[float] = []
+        self.abs_offsets: list[float] = []
+        self._episode_reset_flag = True
+        self._map_logged = False
+        self._rejects_logged = 0
+        self._fault_logged = False
+
+    def request_stop(self, *_: Any) -> None:
+        self.stop_requested = True
+
+    def run(self) -> dict[str, Any]:
+        from bridge.can_codec import NodeState, VehicleState
+        from bridge.frame import encode_frame
+        from bridge.steering_link import SteeringReceiver, VehicleStateSender
+        from bridge.video import TelemetryPublisher, VideoPublisher
+        from bridge.zenoh_config import ZenohConfig, open_session
+
+        cfg = self.config
+        zcfg = ZenohConfig(listen=(cfg.zenoh_listen,), allow_remote=cfg.zenoh_allow_remote)
+        t_start = time.monotonic()
+        with (
+            open_session(zcfg) as session,
+            SteeringReceiver.open(self.can_config, self.eps) as receiver,
+            VehicleStateSender.open(self.can_config) as state_tx,
+            VideoPublisher(session, cfg.vehicle_id) as video,
+            TelemetryPublisher(session, cfg.vehicle_id) as telemetry,
+        ):
+            state_tx.send_status(NodeState.RUNNING, self.eps.stats)
+            print(f"simulator-pc ready video=zenoh:{cfg.zenoh_listen} can={self.can_config.description}", flush=True)
+            period = 1.0 / cfg.fps
+            next_tick = time.monotonic()
+            last_status = time.monotonic()
+            while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
+                seq = self.frames
+                image = self.sim.render()
+                noisy, record = self.link.apply(image)
+                tel = self.sim.telemetry()
+                jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
+                if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
+                    jpeg = self._corrupt(jpeg)
+                    self.corrupted += 1
+                t_pub = time.monotonic()
+                video.publish(jpeg, header)
+                telemetry.publish({"seq": seq, **tel.as_dict()})
+                state_tx.send(
+                    VehicleState(
+                        speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
+                        episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=self.eps.faulted,
+                    )
+                )
+                self._episode_reset_flag = False
+                if self.runlog is not None:
+                    self._log(seq, jpeg, image, tel)
+                if self._lockstep:
+                    if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
+                        self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                    else:
+                        self.lockstep_timeouts += 1
+                else:
+                    next_tick += period
+                    while True:
+                        remaining = next_tick - time.monotonic()
+                        before = self.eps.last_frame_seq
+                        receiver.poll(max(0.0, min(remaining, 0.005)))
+                        if self.eps.last_frame_seq == seq and before != seq:
+                            self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                        if remaining <= 0:
+                            break
+                    if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
+                        next_tick = time.monotonic()
+                lap_before = self.sim.lap
+                self.sim.step(self.eps.target_steer_rad())
+                self.frames += 1
+                self.abs_offsets.append(abs(self.sim.d_m))
+                self.laps += self.sim.lap - lap_before
+                if self.sim.done:
+                    self._new_episode()
+                    state_tx.send(
+                        VehicleState(speed_mps=self.params.speed_mps, steer_angle_rad=0.0, frame_seq=seq, episode_done=True)
+                    )
+                if time.monotonic() - last_status >= cfg.status_period_s:
+                    state_tx.send_status(NodeState.DEGRADED if self.eps.faulted else NodeState.RUNNING, self.eps.stats)
+                    last_status = time.monotonic()
+            state_tx.send_status(NodeState.STOPPING, self.eps.stats)
+        wall = time.monotonic() - t_start
+        return self.summary(wall)
+
+    def _corrupt(self, jpeg: bytes) -> bytes:
+        buf = bytearray(jpeg)
+        kind = int(self.rng.integers(3))
+        if kind == 0:
+            return bytes(buf[: max(4, len(buf) // 3)])  # truncated
+        n = max(1, len(buf) // 50)
+        idx = self.rng.integers(2, len(buf), n)
+        for i in idx:
+            buf[int(i)] = int(self.rng.integers(256))
+        if kind == 2:
+            buf[0:2] = b"\x00\x00"  # broken SOI marker
+        return bytes(buf)
+
+    def _new_episode(self) -> None:
+        self.offroad_events += int(self.sim.offroad)
+        self._episode_time_base += self.sim.sim_time_s
+        self.sim.reset(self.rng)
+        self.eps.reset()
+        self.episodes += 1
+        self._episode_reset_flag = True
+
+    def _log(self, seq: int, jpeg: bytes, image: np.ndarray, tel: Any) -> None:
+        from bridge.runlog import Entities
+
+        rl = self.runlog
+        if not self._map_logged:
+            rl.road_map(Entities.ROAD, np.column_stack([self.road.x, self.road.y]), self.road.half_width_m)
+            self._map_logged = True
+        rl.set_frame(seq, tel.sim_time_s)
+        rl.jpeg(Entities.CAMERA_NOISY, jpeg)
+        rl.vehicle_pose(Entities.VEHICLE, tel.x_m, tel.y_m, tel.yaw_rad)
+        rl.scalar(Entities.LATERAL_ERROR, tel.lateral_offset_m)
+        rl.scalar(Entities.STEER, tel.steer_rad)
+        rejected = self.eps.stats.rejected_total
+        if rejected != self._rejects_logged:
+            rl.text(Entities.CAN_LOG, f"EPS rejected {rejected - self._rejects_logged} CAN frame(s): {self.eps.stats.as_dict()}", "WARN")
+            self._rejects_logged = rejected
+        if self.eps.faulted != self._fault_logged:
+            self._fault_logged = self.eps.faulted
+            rl.text(Entities.FAULTS, "EPS watchdog tripped: neutral steering" if self._fault_logged else "EPS recovered", "WARN")
+
+    def summary(self, wall_s: float) -> dict[str, Any]:
+        eps = self.eps.stats
+        return {
+            "node": "simulator-pc",
+            "mode": self.config.mode,
+            "frames": self.frames,
+            "wall_s": round(wall_s, 3),
+            "frames_per_s": round(self.frames / wall_s, 1) if wall_s > 0 else None,
+            "lockstep_timeouts": self.lockstep_timeouts,
+            "corrupted_frames_sent": self.corrupted,
+            "episodes": self.episodes,
+            "offroad_events": self.offroad_events,
+            "laps": self.laps,
+            "mean_abs_lateral_offset_m": float(np.mean(self.abs_offsets)) if self.abs_offsets else None,
+            "latency_frame_to_command_ms_p50": _percentile(self.latency_ms, 50),
+            "latency_frame_to_command_ms_p99": _percentile(self.latency_ms, 99),
+            "eps": eps.as_dict(),
+            "eps_rejected_total": eps.rejected_total,
+            "eps_faulted_at_end": self.eps.faulted,
+        }
+
+
+def add_subparser(sub: Any) -> None:
+    from bridge.can_bus import add_can_arguments
+    from bridge.runlog import RunLogConfig
+
+    p = sub.add_parser("run", help="run the Simulator-PC on the links (zenoh video out, CAN steering in)")
+    p.add_argument("--config", help="TOML file with a [simulator] table (and [can])")
+    p.add_argument("--track", help=f"built-in ({', '.join(BUILTIN_TRACKS)}) or a track file")
+    p.add_argument("--vehicle", choices=sorted(PRESETS))
+    p.add_argument("--mode", choices=["lockstep", "realtime"])
+    p.add_argument("--fps", type=float)
+    p.add_argument("--lockstep-timeout-s", type=float)
+    p.add_argument("--noise", help="clean, svideo (default), camera-on-monitor, harsh")
+    p.add_argument("--jpeg-quality", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--fixed-start", dest="random_start", action="store_false", default=None,
+                   help="start every episode at the track start (default: seeded random pose)")
+    p.add_argument("--width", dest="width_px", type=int)
+    p.add_argument("--height", dest="height_px", type=int)
+    p.add_argument("--max-frames", type=int)
+    p.add_argument("--vehicle-id")
+    p.add_argument("--zenoh-listen", help="zenoh endpoint to listen on, default tcp/127.0.0.1:7447")
+    p.add_argument("--zenoh-allow-remote", action="store_true", default=None, help="allow a non-loopback listen endpoint (two hosts)")
+    p.add_argument("--watchdog-s", type=float)
+    p.add_argument("--corrupt-fraction", type=float, help="fault injection: fraction of corrupted frames")
+    p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    add_can_arguments(p)
+    RunLogConfig.add_arguments(p)
+    p.set_defaults(run=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from bridge.can_bus import config_from_args
+
+    overrides = {k: v for k, v in vars(args).items()}
+    config = SimulatorPcConfig.resolve(args.config, overrides)
+    can_config = config_from_args(args)
+    runlog = _open_runlog(args)
+    node = SimulatorPc(config, can_config, runlog)
+    signal.signal(signal.SIGTERM, node.request_stop)
+    signal.signal(signal.SIGINT, node.request_stop)
+    try:
+        summary = node.run()
+    finally:
+        if runlog is not None:
+            runlog.close()
+    print(
+        f"simulator-pc: {summary['frames']} frames in {summary['wall_s']} s ({summary['mode']}), "
+        f"{summary['episodes']} episodes, {summary['lockstep_timeouts']} lockstep timeouts, "
+        f"{summary['eps_rejected_total']} CAN frames rejected"
+    )
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0
+
+
+def _open_runlog(args: argparse.Namespace) -> Any | None:
+    from bridge.runlog import RunLog, RunLogConfig
+
+    cfg = RunLogConfig.from_args(args, role="simulator")
+    return RunLog(cfg) if cfg.active else None

@@ -1,0 +1,232 @@
+"""From one camera image to one steering command: the System-PC's learning step (paper §3-§5).
+
+`Learner` glues the parts together exactly as Fig. 1 of the paper draws the enhanced
+RL-environment: image -> `Perception` (road marks with the statistical database -> ACSD) ->
+`SituationDatabase` (fast kNN: the matched situation is the state s) -> reward from the image
+-> `Agent` (SARSA, ε-greedy) -> action a. The System-PC process and the in-process experiments
+both drive it, so what the experiments show is what the two-PC loop does.
+
+Episode boundaries: when the simulator restarts an episode (the vehicle left the road), the
+last transition ends with the lost-road penalty and no bootstrap (a terminal update).
+
+Persistence: `snapshot()` gives a `KnowledgeSnapshot` holding the Q table and update counts,
+the situation prototypes with the action issued, the learned mark statistics, Smoothness(t)
+and the configuration; a `Learner` built from it resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from system_pc.agent import Agent, AgentConfig
+from system_pc.errors import ConfigError, KnowledgeError
+from system_pc.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
+from system_pc.perception import Perception, PerceptionConfig, match_state
+from system_pc.reward import LateralRewardConfig, lateral_reward
+from system_pc.situations import SituationConfig, SituationDatabase
+from system_pc.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
+
+_SITUATIONS_PREFIX = "situations."
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """Everything one learning System-PC needs. Loaded with `from_mapping` (TOML tables)."""
+
+    agent: AgentConfig = field(default_factory=lambda: AgentConfig(alpha=0.2, gamma=0.8, epsilon=0.1))
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    reward: LateralRewardConfig = field(default_factory=LateralRewardConfig)
+    smoothness: SmoothnessConfig = field(default_factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250))
+    k_neighbours: int = 5
+    """Neighbours returned by the kNN search (logged; used for value sharing when agent.k_share > 1)."""
+    new_situation_radius: float = 0.5
+    """A situation vector farther than this (in bins) from every stored one becomes a new situation."""
+    situation_capacity: int = 100_000
+    seed: int = 0
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any]) -> LearnerConfig:
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"learner config must be a table, got {type(data).__name__}")
+        known = {"agent", "perception", "reward", "smoothness", "k_neighbours", "new_situation_radius", "situation_capacity", "seed"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"learner config: unknown field(s) {', '.join(unknown)}")
+        base = cls()
+        agent = AgentConfig.from_mapping({**base.agent.to_mapping(), **dict(data.get("agent", {}))})
+        smooth_map = dict(data.get("smoothness", {}))
+        smooth = SmoothnessConfig.from_mapping(smooth_map) if smooth_map else base.smoothness
+        return cls(
+            agent=agent,
+            perception=PerceptionConfig.from_mapping(data.get("perception", {})),
+            reward=LateralRewardConfig.from_mapping(data.get("reward", {})),
+            smoothness=smooth,
+            k_neighbours=int(data.get("k_neighbours", base.k_neighbours)),
+            new_situation_radius=float(data.get("new_situation_radius", base.new_situation_radius)),
+            situation_capacity=int(data.get("situation_capacity", base.situation_capacity)),
+            seed=int(data.get("seed", base.seed)),
+        )
+
+    def to_mapping(self) -> dict[str, Any]:
+        return {
+            "agent": self.agent.to_mapping(),
+            "k_neighbours": self.k_neighbours,
+            "new_situation_radius": self.new_situation_radius,
+            "situation_capacity": self.situation_capacity,
+            "seed": self.seed,
+            "acsd": dict(self.perception.acsd.__dict__),
+        }
+
+
+@dataclass(frozen=True)
+class LearnerStep:
+    """What one image led to."""
+
+    action: int
+    state: int
+    reward: float | None
+    """Reward of the previous transition, generated from this image (None on the first frame)."""
+    tderr: float | None
+    road_found: bool
+    lateral_offset_est_m: float
+    heading_est_rad: float
+    created_situation: bool
+    neighbours: list[tuple[int, float]]
+    acsd: NDArray[np.float32] | None
+    marks_xy: NDArray[np.float64] | None
+    """Detected mark centres as (u, v) pixels, for drawing over the frame."""
+    timings_ms: dict[str, float]
+
+
+class Learner:
+    """Perception + situations + reward + agent, stepping once per image."""
+
+    def __init__(
+        self,
+        config: LearnerConfig | None = None,
+        rng: np.random.Generator | None = None,
+        snapshot: KnowledgeSnapshot | None = None,
+        learn: bool = True,
+    ) -> None:
+        self.config = config or LearnerConfig()
+        cfg = self.config
+        self.learn = learn
+        self.perception = Perception(cfg.perception)
+        dim = cfg.perception.acsd.dim
+        self.situations = SituationDatabase(
+            SituationConfig(dim=dim, capacity=cfg.situation_capacity, new_radius=cfg.new_situation_radius, n_actions=cfg.agent.n_actions)
+        )
+        self.tracker = SmoothnessTracker(cfg.smoothness)
+        rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+        if snapshot is None:
+            self.agent = Agent(cfg.agent, rng, learn=learn)
+        else:
+            self._restore(snapshot, rng)
+        self.agent.learn = learn
+        self.steps = 0
+
+    # -- persistence ----------------------------------------------------------------------------
+    def _restore(self, snapshot: KnowledgeSnapshot, rng: np.random.Generator) -> None:
+        stored_acsd = snapshot.config.get("learner", {}).get("acsd")
+        if stored_acsd is not None and stored_acsd != dict(self.config.perception.acsd.__dict__):
+            raise KnowledgeError(
+                "the knowledge base was learned with another situation granularity "
+                f"({stored_acsd}); use the same perception.acsd settings"
+            )
+        self.agent = restore_agent(snapshot, rng, config=self.config.agent, learn=self.learn)
+        sit = {k[len(_SITUATIONS_PREFIX) :]: v for k, v in snapshot.arrays.items() if k.startswith(_SITUATIONS_PREFIX)}
+        if sit:
+            self.situations = SituationDatabase.from_arrays(sit, self.situations.config)
+        if any(k.startswith("marks.") for k in snapshot.arrays):
+            self.perception.load_arrays(snapshot.arrays)
+        hist = snapshot.history.get("smoothness")
+        if hist is not None and len(hist):
+            self.tracker = SmoothnessTracker.from_history(hist, self.config.smoothness)
+
+    def snapshot(self, metadata: Mapping[str, Any] | None = None) -> KnowledgeSnapshot:
+        """Everything learned so far, for `system_pc.knowledge.save_knowledge`."""
+        arrays = dict(self.perception.to_arrays())
+        arrays.update({_SITUATIONS_PREFIX + k: v for k, v in self.situations.to_arrays().items()})
+        n = len(self.situations)
+        self.agent.table.ensure_states(n)
+        return agent_snapshot(
+            self.agent,
+            seed=self.config.seed,
+            config={"learner": self.config.to_mapping()},
+            metadata=dict(metadata or {}),
+            situations=self.situations.vectors.astype(np.float32) if n else None,
+            situation_actions=self.situations.last_action.astype(np.int16) if n else None,
+            visits=self.situations.visits if n else None,
+            arrays=arrays,
+            smoothness=self.tracker,
+        )
+
+    # -- stepping -------------------------------------------------------------------------------
+    def end_episode(self, final_reward: float | None = None) -> None:
+        """The simulator restarted: close the pending transition (terminal) and forget the frame."""
+        self.agent.end_episode(self.config.reward.lost_penalty if final_reward is None else final_reward)
+        self.perception.reset()
+
+    def step(self, image: NDArray[Any], *, episode_start: bool = False, travel_m: float | None = None) -> LearnerStep:
+        """One image in, one of the 11 steering commands out (and learning on the way)."""
+        t0 = time.perf_counter()
+        if episode_start and self.agent.pending is not None:
+            self.end_episode()
+        res = self.perception.process(image, travel_m)
+        acsd = res.acsd
+        t1 = time.perf_counter()
+        match = match_state(acsd, self.situations, self.config.perception.acsd, k=self.config.k_neighbours, grow=self.learn or len(self.situations) == 0)
+        t2 = time.perf_counter()
+        reward = lateral_reward(acsd, self.config.reward) if self.agent.pending is not None else None
+        neighbours = match.neighbours if self.config.agent.k_share > 1 else None
+        action = self.agent.act(match.state, reward, neighbours=neighbours)
+        self.situations.record_action(match.state, action)
+        self.steps += 1
+        if self.learn:
+            self.tracker.observe(self.steps, self.agent.table.q, self.agent.table.counts)
+        t3 = time.perf_counter()
+        obs = res.marks
+        ok = obs.valid
+        marks_xy = None
+        if ok.any():
+            rows = np.broadcast_to(obs.rows_px[None, :], obs.columns_px.shape)
+            marks_xy = np.column_stack([obs.columns_px[ok], rows[ok] + 0.5])
+        timings = {f"perception_{k}": v * 1e3 for k, v in res.timings_s.items() if k != "total"}
+        timings.update({"perception": (t1 - t0) * 1e3, "knn": (t2 - t1) * 1e3, "agent": (t3 - t2) * 1e3})
+        return LearnerStep(
+            action=int(action),
+            state=int(match.state),
+            reward=reward,
+            tderr=self.agent.last_tderr if reward is not None else None,
+            road_found=bool(acsd.road_found),
+            lateral_offset_est_m=float(acsd.lateral_offset_m),
+            heading_est_rad=float(acsd.heading_error_rad),
+            created_situation=bool(match.created),
+            neighbours=match.neighbours,
+            acsd=acsd.situation_vector(self.config.perception.acsd),
+            marks_xy=marks_xy,
+            timings_ms=timings,
+        )
+
+    # -- analysis -------------------------------------------------------------------------------
+    def smoothness(self) -> float | None:
+        """Smoothness of the current Q state space (§6.2), hiding rarely updated values."""
+        q, counts = self.agent.table.q, self.agent.table.counts
+        if q.shape[0] == 0:
+            return None
+        c = self.config.smoothness
+        return float(smoothness(q, counts, c.lam, c.min_count))
+
+    def situation_labels(self) -> list[str]:
+        """A readable label per situation from its prototype (bin coordinates)."""
+        dims = self.config.perception.acsd.dims
+        labels = []
+        for vec in self.situations.vectors:
+            labels.append(", ".join(f"{d}={v:.0f}" for d, v in zip(dims, vec, strict=False)))
+        return labels

@@ -1,0 +1,238 @@
+"""``system-pc run``: the System-PC process.
+
+A frame source (zenoh by default, ``v4l2:///dev/video0`` for a real framegrabber,
+``file://...`` or ``replay://...``) -> perception -> situation -> agent -> STEERING_CMD on CAN.
+The reward comes from the image (paper §4). Knowledge is checkpointed atomically every N
+actions and on SIGINT/SIGTERM; a restarted System-PC resumes from its knowledge base.
+
+While frames stop it keeps sending neutral steering (command 5) so the EPS sees a live but
+neutral System-PC; when the Simulator-PC restarts (its frame numbers start again) it carries on.
+VEHICLE_STATE frames tell it when the simulator started a new episode.
+
+Prints ``system-pc ready`` once its source and bus are open, ``progress N`` lines while it
+learns, and the summary at the end (``--json``: one JSON line, last on stdout).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bridge.errors import FrameError
+
+NEUTRAL_COMMAND = 5
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 4) if values else None
+
+
+class SystemPc:
+    def __init__(self, args: argparse.Namespace, can_config: Any, runlog: Any | None) -> None:
+        self.args = args
+        self.can_config = can_config
+        self.runlog = runlog
+        self.stop_requested = False
+        self.actions = 0
+        self.neutral_sent = 0
+        self.frames_ok = 0
+        self.corrupt = 0
+        self.restarts_seen = 0
+        self.stage_ms: dict[str, list[float]] = {}
+        self.rewards: list[float] = []
+
+    def request_stop(self, *_: Any) -> None:
+        self.stop_requested = True
+
+    def _open_learner(self) -> tuple[Any, Any]:
+        from system_pc.knowledge import Checkpointer, load_knowledge
+        from system_pc.learner import Learner, LearnerConfig
+
+        a = self.args
+        snapshot = None
+        path = Path(a.knowledge) if a.knowledge else None
+        if path is not None and path.exists():
+            snapshot = load_knowledge(path)  # KnowledgeError for a damaged file: never overwritten
+        overrides = {k: v for k, v in (("alpha", a.alpha), ("gamma", a.gamma), ("epsilon", a.epsilon)) if v is not None}
+        config = LearnerConfig.from_mapping({"agent": overrides, "seed": a.seed})
+        learner = Learner(config, np.random.default_rng(a.seed), snapshot=snapshot, learn=not a.no_learn)
+        checkpointer = None
+        if path is not None and not a.no_learn:
+            checkpointer = Checkpointer(path, learner.snapshot, every_actions=a.checkpoint_every)
+        return learner, checkpointer
+
+    def run(self) -> dict[str, Any]:
+        from bridge.can_codec import NodeState
+        from bridge.sources import open_frame_source
+        from bridge.steering_link import SteeringSender, VehicleStateReceiver
+        from bridge.zenoh_config import ZenohConfig
+
+        a = self.args
+        learner, checkpointer = self._open_learner()
+        zcfg = ZenohConfig(connect=tuple(a.zenoh_connect), allow_remote=a.zenoh_allow_remote) if a.video == "zenoh" else None
+        t_start = time.monotonic()
+        last_seq: int | None = None
+        last_status = 0.0
+        with (
+            open_frame_source(a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record) as source,
+            SteeringSender.open(self.can_config) as sender,
+            VehicleStateReceiver.open(self.can_config) as states,
+        ):
+            print(f"system-pc ready video={a.video} can={self.can_config.description}", flush=True)
+            episode_start = True
+            while not self.stop_requested and (a.max_actions <= 0 or self.actions < a.max_actions):
+                for st in states.poll(0.0):
+                    if st.episode_reset or st.episode_done:
+                        episode_start = True
+                try:
+                    frame = source.read(timeout_s=a.frame_timeout_s)
+                except FrameError:
+                    self.corrupt += 1
+                    continue
+                now = time.monotonic()
+                if now - last_status >= 0.5:
+                    sender.send_status(NodeState.RUNNING)
+                    last_status = now
+                if frame is None:
+                    # frames stopped: keep the EPS fed with neutral steering
+                    sender.send(NEUTRAL_COMMAND, last_seq if last_seq is not None else 0)
+                    self.neutral_sent += 1
+                    continue
+                seq = frame.header.seq
+                if last_seq is not None and seq < last_seq - 1000:
+                    self.restarts_seen += 1  # the simulator restarted its numbering
+                    episode_start = True
+                    learner.end_episode(None)
+                t0 = time.perf_counter()
+                step = learner.step(frame.image, episode_start=episode_start)
+                sender.send(step.action, seq)
+                t1 = time.perf_counter()
+                episode_start = False
+                last_seq = seq
+                self.actions += 1
+                self.frames_ok += 1
+                if step.reward is not None:
+                    self.rewards.append(step.reward)
+                for k, v in step.timings_ms.items():
+                    self.stage_ms.setdefault(k, []).append(v)
+                self.stage_ms.setdefault("frame_to_command", []).append((t1 - t0) * 1e3)
+                if self.runlog is not None:
+                    self._log(frame, step, learner)
+                if checkpointer is not None:
+                    checkpointer.step()
+                if self.actions % 250 == 0:
+                    print(f"progress {self.actions}", flush=True)
+            sender.send_status(NodeState.STOPPING)
+            stats = source.stats
+        if checkpointer is not None:
+            checkpointer.checkpoint()
+        wall = time.monotonic() - t_start
+        return self.summary(learner, wall, stats)
+
+    def _log(self, frame: Any, step: Any, learner: Any) -> None:
+        from bridge.runlog import Entities
+
+        rl = self.runlog
+        rl.set_frame(frame.header.seq, frame.header.sim_time_s)
+        if frame.jpeg is not None and rl.jpeg(Entities.CAMERA_NOISY, frame.jpeg) and step.marks_xy is not None:
+            rl.marks(Entities.MARKS, step.marks_xy)
+        rl.scalar(Entities.ACTION, float(step.action))
+        rl.scalar(Entities.SITUATION, float(step.state))
+        if step.reward is not None:
+            rl.scalar(Entities.REWARD, step.reward)
+        if step.tderr is not None:
+            rl.scalar(Entities.TD_ERROR, step.tderr)
+        if step.acsd is not None:
+            rl.vector(Entities.ACSD, step.acsd)
+        if step.neighbours:
+            rl.neighbours(Entities.NEIGHBOURS, [i for i, _ in step.neighbours], [d for _, d in step.neighbours])
+        rl.scalars(step.timings_ms, prefix=Entities.LATENCY)
+        rl.q_table(Entities.Q_TABLE, learner.agent.table.q, learner.agent.table.counts)
+        if self.actions % 200 == 0:
+            sm = learner.smoothness()
+            if sm is not None:
+                rl.scalar(Entities.SMOOTHNESS, sm)
+
+    def summary(self, learner: Any, wall_s: float, stats: Any) -> dict[str, Any]:
+        return {
+            "node": "system-pc",
+            "actions": self.actions,
+            "wall_s": round(wall_s, 3),
+            "actions_per_s": round(self.actions / wall_s, 1) if wall_s > 0 else None,
+            "learn": not self.args.no_learn,
+            "neutral_commands_sent": self.neutral_sent,
+            "video_received": getattr(stats, "received", None),
+            "video_dropped": getattr(stats, "dropped", None),
+            "video_gaps": getattr(stats, "gaps", None),
+            "video_corrupt": self.corrupt + int(getattr(stats, "corrupt", 0) or 0),
+            "simulator_restarts_seen": self.restarts_seen,
+            "mean_reward": round(float(np.mean(self.rewards)), 4) if self.rewards else None,
+            "situations": learner.agent.table.n_states,
+            "smoothness": learner.smoothness(),
+            "stage_ms_p50": {k: _pct(v, 50) for k, v in self.stage_ms.items()},
+            "stage_ms_p99": {k: _pct(v, 99) for k, v in self.stage_ms.items()},
+            "knowledge": self.args.knowledge,
+        }
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from bridge.can_bus import add_can_arguments
+    from bridge.runlog import RunLogConfig
+
+    p = argparse.ArgumentParser(prog="system-pc", description="The System-PC: learns to steer from the camera picture.")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="perception -> situation -> agent -> CAN, on a frame source")
+    r.add_argument("--video", default="zenoh", help="zenoh (default), v4l2:///dev/videoN?width=..&fps=.., file://PATH, replay://PATH")
+    r.add_argument("--zenoh-connect", action="append", default=None, help="zenoh endpoint of the Simulator-PC (repeatable), default tcp/127.0.0.1:7447")
+    r.add_argument("--zenoh-allow-remote", action="store_true", help="allow non-loopback zenoh endpoints (two hosts)")
+    r.add_argument("--vehicle-id", default="ego")
+    r.add_argument("--knowledge", help="knowledge base (SQLite) to resume from and checkpoint to")
+    r.add_argument("--checkpoint-every", type=int, default=5000, help="checkpoint every N actions")
+    r.add_argument("--max-actions", type=int, default=0, help="stop after N actions (0 = until signalled)")
+    r.add_argument("--no-learn", action="store_true", help="evaluate a learned knowledge base greedily")
+    r.add_argument("--alpha", type=float)
+    r.add_argument("--gamma", type=float)
+    r.add_argument("--epsilon", type=float)
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--frame-timeout-s", type=float, default=0.04, help="wait this long for a frame before sending neutral")
+    r.add_argument("--record", type=Path, help="record the arriving video (JPEG + headers) for `rlsteer replay`")
+    r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    add_can_arguments(r)
+    RunLogConfig.add_arguments(r)
+    return p
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from bridge.can_bus import config_from_args
+
+    if args.zenoh_connect is None:
+        args.zenoh_connect = ["tcp/127.0.0.1:7447"]
+    can_config = config_from_args(args)
+    from bridge.runlog import RunLog, RunLogConfig
+
+    rcfg = RunLogConfig.from_args(args, role="system")
+    runlog = RunLog(rcfg) if rcfg.active else None
+    if runlog is not None:
+        runlog.send_blueprint()
+    node = SystemPc(args, can_config, runlog)
+    signal.signal(signal.SIGTERM, node.request_stop)
+    signal.signal(signal.SIGINT, node.request_stop)
+    try:
+        summary = node.run()
+    finally:
+        if runlog is not None:
+            runlog.close()
+    print(
+        f"system-pc: {summary['actions']} actions in {summary['wall_s']} s ({summary['actions_per_s']} actions/s), "
+        f"{summary['situations']} situations, {summary['video_corrupt']} corrupt frames, Smoothness {summary['smoothness']}"
+    )
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    return 0

@@ -1,0 +1,65 @@
+"""``rlsteer``: the project's front door.
+
+* ``rlsteer loop``: the two-PC loop on this machine (converter box, Simulator-PC, System-PC as
+  three processes over zenoh and CAN), N actions, a printed summary and a rerun recording.
+* ``rlsteer experiment NAME``: the paper's experiments in-process (`system_pc.experiments`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from bridge.errors import BridgeError
+from system_pc.errors import SystemPcError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rlsteer", description="Learn to steer from evaluative feedback, seeing the road only through a camera.")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = p.add_subparsers(dest="command", required=True)
+    lp = sub.add_parser("loop", help="run the two-PC learning loop locally and print a summary")
+    lp.add_argument("--actions", type=int, default=3000, help="actions the System-PC takes (default 3000)")
+    lp.add_argument("--track", default="gentle")
+    lp.add_argument("--vehicle", default="compact")
+    lp.add_argument("--noise", default="svideo")
+    lp.add_argument("--mode", default="lockstep", choices=["lockstep", "realtime"])
+    lp.add_argument("--seed", type=int, default=0)
+    lp.add_argument("--run-dir", type=Path, default=Path("runs/latest"), help="where logs, CAN log, knowledge and .rrd go")
+    lp.add_argument("--knowledge", type=Path, help="knowledge base to resume (default RUN_DIR/knowledge.db)")
+    lp.add_argument("--no-rerun", action="store_true", help="do not write a rerun recording")
+    lp.add_argument("--rerun-connect", help="also stream into a live rerun viewer at this URL")
+    lp.add_argument("--corrupt-fraction", type=float, default=0.0, help="fault injection: fraction of corrupted frames")
+    lp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    ex = sub.add_parser("experiment", help="run one of the paper's experiments in-process", add_help=False)
+    ex.add_argument("rest", nargs=argparse.REMAINDER)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "experiment":
+            from system_pc.experiments import main as experiment_main
+
+            return int(experiment_main(args.rest))
+        from system_pc.loop import LoopConfig, print_summary, run_loop
+
+        cfg = LoopConfig(
+            actions=args.actions, track=args.track, vehicle=args.vehicle, noise=args.noise, mode=args.mode,
+            seed=args.seed, run_dir=args.run_dir, knowledge=args.knowledge, rerun=not args.no_rerun,
+            rerun_connect=args.rerun_connect, corrupt_fraction=args.corrupt_fraction,
+        )
+        summary = run_loop(cfg, progress=sys.stderr.isatty())
+        print_summary(summary, args.json)
+        return 0
+    except (SystemPcError, BridgeError, ValueError, OSError) as exc:
+        if args.debug:
+            raise
+        print(f"rlsteer: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
