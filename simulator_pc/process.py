@@ -136,6 +136,9 @@ class SimulatorPc:
         self.abs_offsets: list[float] = []
         self._episode_reset_flag = True
         self._map_logged = False
+        self._last_command_wall: float | None = None
+        self._faulted_seen = False
+        self.watchdog_events: list[dict[str, Any]] = []
         self._rejects_logged = 0
         self._fault_logged = False
 
@@ -188,16 +191,20 @@ class SimulatorPc:
                 if self._lockstep:
                     if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
                         self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                        self._last_command_wall = time.monotonic()
                     else:
                         self.lockstep_timeouts += 1
+                    self._watch_fault()
                 else:
                     next_tick += period
                     while True:
                         remaining = next_tick - time.monotonic()
                         before = self.eps.last_frame_seq
-                        receiver.poll(max(0.0, min(remaining, 0.005)))
+                        if receiver.poll(max(0.0, min(remaining, 0.005))):
+                            self._last_command_wall = time.monotonic()
                         if self.eps.last_frame_seq == seq and before != seq:
                             self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                        self._watch_fault()
                         if remaining <= 0:
                             break
                     if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
@@ -218,6 +225,17 @@ class SimulatorPc:
             state_tx.send_status(NodeState.STOPPING, self.eps.stats)
         wall = time.monotonic() - t_start
         return self.summary(wall)
+
+    def _watch_fault(self) -> None:
+        """Report watchdog trips and recoveries as they happen (stdout line + summary)."""
+        faulted = self.eps.faulted
+        if faulted and not self._faulted_seen:
+            age_ms = (time.monotonic() - self._last_command_wall) * 1e3 if self._last_command_wall else None
+            self.watchdog_events.append({"frame": self.frames, "since_last_command_ms": None if age_ms is None else round(age_ms, 1)})
+            print(f"simulator-pc eps fault: no valid steering command for {age_ms:.0f} ms, steering to neutral" if age_ms is not None else "simulator-pc eps fault: steering to neutral", flush=True)
+        elif not faulted and self._faulted_seen:
+            print("simulator-pc eps recovered: valid steering commands again", flush=True)
+        self._faulted_seen = faulted
 
     def _corrupt(self, jpeg: bytes) -> bytes:
         buf = bytearray(jpeg)
@@ -279,6 +297,7 @@ class SimulatorPc:
             "eps": eps.as_dict(),
             "eps_rejected_total": eps.rejected_total,
             "eps_faulted_at_end": self.eps.faulted,
+            "watchdog_events": self.watchdog_events,
         }
 
 

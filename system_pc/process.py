@@ -19,12 +19,14 @@ import argparse
 import json
 import signal
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from bridge.errors import FrameError
+from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
 
@@ -44,6 +46,9 @@ class SystemPc:
         self.frames_ok = 0
         self.corrupt = 0
         self.restarts_seen = 0
+        self.unusable = 0
+        self.resumed_updates = 0
+        self.resumed_situations = 0
         self.stage_ms: dict[str, list[float]] = {}
         self.rewards: list[float] = []
 
@@ -59,9 +64,22 @@ class SystemPc:
         path = Path(a.knowledge) if a.knowledge else None
         if path is not None and path.exists():
             snapshot = load_knowledge(path)  # KnowledgeError for a damaged file: never overwritten
+        table: dict[str, Any] = {}
+        if a.config:
+            try:
+                table = dict(tomllib.loads(Path(a.config).read_text(encoding="utf-8")).get("learner", {}))
+            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+                raise ConfigError(f"{a.config}: cannot read config: {exc}") from exc
         overrides = {k: v for k, v in (("alpha", a.alpha), ("gamma", a.gamma), ("epsilon", a.epsilon)) if v is not None}
-        config = LearnerConfig.from_mapping({"agent": overrides, "seed": a.seed})
+        table["agent"] = {**dict(table.get("agent", {})), **overrides}
+        table["seed"] = a.seed
+        try:
+            config = LearnerConfig.from_mapping(table)
+        except ValueError as exc:
+            raise ConfigError(f"{a.config or 'learner config'}: {exc}") from exc
         learner = Learner(config, np.random.default_rng(a.seed), snapshot=snapshot, learn=not a.no_learn)
+        self.resumed_updates = int(snapshot.counts.sum()) if snapshot is not None else 0
+        self.resumed_situations = snapshot.n_states if snapshot is not None else 0
         checkpointer = None
         if path is not None and not a.no_learn:
             checkpointer = Checkpointer(path, learner.snapshot, every_actions=a.checkpoint_every)
@@ -105,12 +123,17 @@ class SystemPc:
                     self.neutral_sent += 1
                     continue
                 seq = frame.header.seq
-                if last_seq is not None and seq < last_seq - 1000:
+                if last_seq is not None and seq < last_seq:
                     self.restarts_seen += 1  # the simulator restarted its numbering
                     episode_start = True
                     learner.end_episode(None)
                 t0 = time.perf_counter()
-                step = learner.step(frame.image, episode_start=episode_start)
+                try:
+                    step = learner.step(frame.image, episode_start=episode_start)
+                except PerceptionInputError:
+                    self.unusable += 1  # wrong size or channels: counted, steering stays neutral
+                    sender.send(NEUTRAL_COMMAND, seq)
+                    continue
                 sender.send(step.action, seq)
                 t1 = time.perf_counter()
                 episode_start = False
@@ -126,7 +149,7 @@ class SystemPc:
                     self._log(frame, step, learner)
                 if checkpointer is not None:
                     checkpointer.step()
-                if self.actions % 250 == 0:
+                if self.actions % a.progress_every == 0:
                     print(f"progress {self.actions}", flush=True)
             sender.send_status(NodeState.STOPPING)
             stats = source.stats
@@ -172,12 +195,16 @@ class SystemPc:
             "video_gaps": getattr(stats, "gaps", None),
             "video_corrupt": self.corrupt + int(getattr(stats, "corrupt", 0) or 0),
             "simulator_restarts_seen": self.restarts_seen,
+            "unusable_frames": self.unusable,
             "mean_reward": round(float(np.mean(self.rewards)), 4) if self.rewards else None,
             "situations": learner.agent.table.n_states,
             "smoothness": learner.smoothness(),
             "stage_ms_p50": {k: _pct(v, 50) for k, v in self.stage_ms.items()},
             "stage_ms_p99": {k: _pct(v, 99) for k, v in self.stage_ms.items()},
             "knowledge": self.args.knowledge,
+            "resumed_updates": self.resumed_updates,
+            "resumed_situations": self.resumed_situations,
+            "q_updates": int(learner.agent.table.counts.sum()),
         }
 
 
@@ -189,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="perception -> situation -> agent -> CAN, on a frame source")
+    r.add_argument("--config", help="TOML file with a [learner] table (agent, perception, reward, ...)")
     r.add_argument("--video", default="zenoh", help="zenoh (default), v4l2:///dev/videoN?width=..&fps=.., file://PATH, replay://PATH")
     r.add_argument("--zenoh-connect", action="append", default=None, help="zenoh endpoint of the Simulator-PC (repeatable), default tcp/127.0.0.1:7447")
     r.add_argument("--zenoh-allow-remote", action="store_true", help="allow non-loopback zenoh endpoints (two hosts)")
@@ -201,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--gamma", type=float)
     r.add_argument("--epsilon", type=float)
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--progress-every", type=int, default=250, help="print 'progress N' every N actions")
     r.add_argument("--frame-timeout-s", type=float, default=0.04, help="wait this long for a frame before sending neutral")
     r.add_argument("--record", type=Path, help="record the arriving video (JPEG + headers) for `rlsteer replay`")
     r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")

@@ -1,0 +1,164 @@
+"""End to end: the three real processes over zenoh and the CAN hub, with small budgets.
+
+Every process is started with the commands `rlsteer loop` and docker compose use
+(`system_pc.loop.commands`), and every wait is on a readiness or event line, never a sleep.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from bridge.can_bus import free_port
+from bridge.runlog import read_back, verify
+from system_pc.knowledge import load_knowledge
+from system_pc.launcher import ManagedProcess
+from system_pc.loop import LoopConfig, commands, run_loop
+
+pytestmark = pytest.mark.integration
+DBC = Path(__file__).resolve().parents[2] / "bridge" / "rlsteer.dbc"
+
+
+class Loop:
+    """The three processes of one run, started and stopped by hand for the fault tests."""
+
+    def __init__(self, tmp: Path, **kw: object) -> None:
+        self.cfg = LoopConfig(run_dir=tmp, rerun=False, **kw)  # type: ignore[arg-type]
+        self.zport, self.cport = free_port(), free_port()
+        self.cmds = commands(self.cfg, self.zport, self.cport, "test")
+        self.logs = tmp / "logs"
+        self.procs: list[ManagedProcess] = []
+
+    def start(self, name: str, extra: tuple[str, ...] = (), ready: str | None = None) -> ManagedProcess:
+        p = ManagedProcess(name, self.cmds[name] + list(extra), log_dir=self.logs)
+        self.procs.append(p)
+        p.wait_for_line(ready or f"{name} ready", 60.0)
+        return p
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+
+
+@pytest.fixture
+def loop_factory(tmp_path: Path) -> Iterator[type[Loop]]:
+    made: list[Loop] = []
+
+    def make(**kw: object) -> Loop:
+        lp = Loop(tmp_path / f"run{len(made)}", **kw)
+        made.append(lp)
+        return lp
+
+    yield make  # type: ignore[misc]
+    for lp in made:
+        lp.close()
+
+
+def test_rlsteer_loop_learns_in_lockstep_and_greedy_driving_stays_on_the_road(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    summary = run_loop(LoopConfig(actions=6000, run_dir=run, track="gentle", seed=1))
+    assert summary["actions"] == 6000
+    sim, system = summary["processes"]["simulator-pc"], summary["processes"]["system-pc"]
+    assert sim["frames"] >= 6000 and sim["eps"]["accepted"] >= 5990
+    assert sim["eps_rejected_total"] == 0 and system["video_corrupt"] == 0
+    assert system["situations"] > 10 and system["q_updates"] > 5000
+    # one merged recording with both PCs' entities, and rerun's own verifier accepts it
+    rrd = Path(summary["rerun"])
+    verify(rrd)
+    logged = read_back(rrd).rows
+    for entity in ("/camera/noisy", "/learning/reward", "/learning/action", "/map/vehicle", "/driving/lateral_error_m"):
+        assert logged.get(entity, 0) > 0, entity
+    # the converter box's CAN log decodes with cantools
+    db = cantools.database.load_file(str(DBC))
+    with can.LogReader(str(run / "can.log")) as reader:
+        names = {db.get_message_by_frame_id(m.arbitration_id).name for m in reader}
+    assert {"STEERING_CMD", "VEHICLE_STATE"} <= names
+
+    # greedy evaluation of the learned knowledge base: epsilon 0, no learning, fixed start
+    evaluation = run_loop(
+        LoopConfig(
+            actions=1000, run_dir=tmp_path / "eval", knowledge=run / "knowledge.db", rerun=False, seed=7,
+            extra_system_args=("--no-learn",), extra_simulator_args=("--fixed-start",),
+        )
+    )
+    esim = evaluation["processes"]["simulator-pc"]
+    assert esim["offroad_events"] == 0, esim
+    assert esim["mean_abs_lateral_offset_m"] < 1.0
+
+
+def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(loop_factory: type[Loop]) -> None:
+    lp = loop_factory(mode="realtime")
+    lp.start("converter-box")
+    sim = lp.start("simulator-pc", ("--fps", "50"))
+    system = lp.start("system-pc", ("--checkpoint-every", "100", "--progress-every", "100", "--max-actions", "0"))
+    system.wait_for_line("progress 300", 60.0)  # two checkpoints written by now
+    system.kill()  # SIGKILL: no goodbye, no final checkpoint
+    fault = sim.wait_for_line("simulator-pc eps fault", 10.0)
+    # the watchdog (100 ms) trips within one polling interval of its deadline
+    ms = float(fault.split("for ")[1].split(" ms")[0])
+    assert 95.0 <= ms <= 160.0, fault
+    kb = lp.cfg.run_dir / "knowledge.db"
+    before = load_knowledge(kb)
+    assert before.counts.sum() >= 200
+    again = lp.start("system-pc", ("--max-actions", "150", "--checkpoint-every", "100"))
+    sim.wait_for_line("simulator-pc eps recovered", 30.0)
+    assert again.wait(60.0) == 0
+    summary = again.summary()
+    assert summary is not None and summary["resumed_updates"] == int(before.counts.sum())
+    after = load_knowledge(kb)
+    n = before.n_states
+    assert (after.counts[:n] >= before.counts).all()  # nothing learned before the checkpoint is lost
+    assert after.counts.sum() > before.counts.sum()
+
+
+def test_system_pc_carries_on_when_the_simulator_restarts(loop_factory: type[Loop]) -> None:
+    lp = loop_factory()
+    lp.start("converter-box")
+    sim = lp.start("simulator-pc", ("--max-frames", "300"))
+    system = lp.start("system-pc", ("--max-actions", "700", "--progress-every", "100"))
+    assert sim.wait(60.0) == 0  # the first simulator ends after its 300 frames
+    second = lp.start("simulator-pc")
+    assert system.wait(90.0) == 0
+    second.stop()
+    summary = system.summary()
+    assert summary is not None and summary["actions"] == 700
+    assert summary["simulator_restarts_seen"] >= 1
+    assert summary["neutral_commands_sent"] >= 1  # while no frames came
+
+
+GARBAGE = """
+import sys, can, numpy as np
+rng = np.random.default_rng(3)
+bus = can.Bus(interface="remote", channel=sys.argv[1])
+print("garbage ready", flush=True)
+for i in range(int(sys.argv[2])):
+    ident = int(rng.choice([0x100, 0x100, 0x200, 0x7FF, int(rng.integers(0, 0x7FF))]))
+    data = bytes(rng.integers(0, 256, int(rng.integers(0, 9))).tolist())
+    bus.send(can.Message(arbitration_id=ident, data=data, is_extended_id=False))
+bus.shutdown()
+print("garbage done", flush=True)
+"""
+
+
+def test_corrupt_frames_and_garbage_can_are_counted_and_learning_continues(loop_factory: type[Loop]) -> None:
+    lp = loop_factory(corrupt_fraction=0.05)
+    lp.start("converter-box")
+    sim = lp.start("simulator-pc")
+    system = lp.start("system-pc", ("--max-actions", "800"))
+    hub = f"ws://127.0.0.1:{lp.cport}/"
+    junk = ManagedProcess("garbage", [sys.executable, "-c", GARBAGE, hub, "2000"], log_dir=lp.logs)
+    lp.procs.append(junk)
+    junk.wait_for_line("garbage done", 60.0)
+    assert system.wait(90.0) == 0
+    sim.stop()
+    s, m = system.summary(), sim.summary()
+    assert s is not None and m is not None
+    assert s["actions"] == 800  # learning went on
+    assert s["video_corrupt"] > 0 and m["corrupted_frames_sent"] > 0
+    assert m["eps_rejected_total"] > 0  # garbage STEERING_CMD frames rejected by the EPS checks
+    assert sim.proc.returncode == 0
