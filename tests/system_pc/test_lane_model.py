@@ -1,0 +1,142 @@
+"""The road model behind the marks: curvature basis, mark equation, fit, column prediction, Hough."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from system_pc.camera_model import CameraModel
+from system_pc.errors import PerceptionConfigError
+from system_pc.lane_model import (
+    CurvatureProfile,
+    HoughGrid,
+    LaneGeometry,
+    fit_lane,
+    fit_single,
+    hough_hypotheses,
+    mark_distance,
+    predict_columns,
+    predict_rows,
+)
+
+PROFILE = CurvatureProfile()
+LANE = LaneGeometry()
+
+
+def test_basis_matches_the_integral_of_a_piecewise_linear_curvature() -> None:
+    knots = np.array([0.01, 0.02, -0.01, 0.0, 0.03])
+    t_knots = np.arange(5) * PROFILE.knot_spacing_m
+    for x in (0.5, 3.0, 6.0, 13.0, 20.0, 31.0):
+        t = np.linspace(0.0, x, 20001)
+        kappa = np.interp(t, t_knots, knots)
+        y = np.trapezoid((x - t) * kappa, t)  # lateral displacement, small angles
+        assert PROFILE.basis(np.array(x)) @ knots == pytest.approx(2 * y / x**2, abs=1e-8)
+    assert PROFILE.basis(np.array([7.0])).sum() == pytest.approx(1.0)
+
+
+def test_straight_road_mark_distance_is_the_lateral_distance() -> None:
+    p = np.array([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # vehicle 0.5 m left of the centreline
+    # the centre mark (offset 0) is the line y = -0.5; a point at y = 0 is 0.5 m from it
+    assert mark_distance(p, np.array(10.0), np.array(0.0), np.array(0.0)) == pytest.approx(-0.5)
+    assert mark_distance(p, np.array(10.0), np.array(-0.5), np.array(0.0)) == pytest.approx(0.0)
+
+
+def test_arc_is_exact() -> None:
+    """On an arc of radius R the marks are circles; points on them have zero distance."""
+    R, d, psi = 40.0, 0.7, 0.05
+    p = np.array([d, psi] + [1.0 / R] * PROFILE.n_knots)
+    # centre of curvature in the vehicle frame
+    c = (R - d) * np.array([math.sin(psi), math.cos(psi)])
+    for o in (2.925, 0.0, -2.925):
+        ang = np.linspace(-0.3, 0.2, 7)
+        pts = c[None, :] + (R - o) * np.stack([np.sin(ang), -np.cos(ang)], axis=1)
+        f = mark_distance(p, pts[:, 0], pts[:, 1], np.full(len(ang), o))
+        np.testing.assert_allclose(f, 0.0, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    d=st.floats(-2.0, 2.0),
+    psi=st.floats(-0.15, 0.15),
+    k0=st.floats(-0.04, 0.04),
+    k1=st.floats(-0.04, 0.04),
+)
+def test_fit_recovers_the_parameters_from_predicted_columns(d: float, psi: float, k0: float, k1: float) -> None:
+    cam = CameraModel()
+    v = np.arange(110, 200, 6) + 0.5
+    g0, g1 = cam.row_line(v)
+    knots = np.linspace(k0, k1, PROFILE.n_knots)
+    truth = np.concatenate([[d, psi], knots])
+    u = predict_columns(truth, LANE.offsets_m, g0, g1)
+    ok = np.isfinite(u) & (u > 0) & (u < 320)
+    if np.count_nonzero(ok) < 8:
+        return
+    x = g0[None, :, 0] + u * g1[None, :, 0]
+    y = g0[None, :, 1] + u * g1[None, :, 1]
+    o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
+    prior = PROFILE.prior(knots, 0.001, 0.036, 0.01)  # a good prior: the fit must stay at the truth
+    p, f, _ = fit_lane(np.where(ok, x, 0).ravel(), np.where(ok, y, 0).ravel(), o.ravel(), np.full(u.size, 0.02), np.zeros(PROFILE.n_params), prior, iterations=8, active=ok.ravel())
+    assert abs(p[0] - d) < 0.01 and abs(p[1] - psi) < 0.002
+    np.testing.assert_allclose(f[ok.ravel()], 0.0, atol=1e-3)
+    # the lean single-hypothesis version agrees
+    basis = PROFILE.basis(x[ok])
+    p2, _ = fit_single(x[ok], y[ok], o[ok], np.full(int(ok.sum()), 0.02), basis, np.zeros(PROFILE.n_params), prior, iterations=8)
+    np.testing.assert_allclose(p2, p, atol=1e-6)
+
+
+def test_predict_rows_equals_predict_columns_without_yaw() -> None:
+    cam = CameraModel()
+    v = np.arange(100, 200, 7) + 0.5
+    g0, g1 = cam.row_line(v)
+    p = np.array([0.4, -0.03, 0.01, 0.012, 0.02, 0.015, 0.0])
+    a = predict_columns(p, LANE.offsets_m, g0, g1)
+    b = predict_rows(p, LANE.offsets_m, g0, g1, PROFILE.basis(g0[:, 0]))
+    np.testing.assert_allclose(a, b, atol=1e-9, equal_nan=True)
+
+
+def test_fit_ignores_gross_outliers() -> None:
+    cam = CameraModel()
+    v = np.arange(110, 200, 6) + 0.5
+    g0, g1 = cam.row_line(v)
+    truth = np.array([0.3, 0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    u = predict_columns(truth, LANE.offsets_m, g0, g1)
+    u[0, 3] += 40.0  # a wrong pick
+    u[2, 7] -= 25.0
+    ok = np.isfinite(u) & (u > 0) & (u < 320)
+    x = g0[None, :, 0] + u * g1[None, :, 0]
+    y = g0[None, :, 1] + u * g1[None, :, 1]
+    o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
+    prior = PROFILE.prior(0.0, 0.05, 0.036, 0.01)
+    p, _, _ = fit_lane(np.where(ok, x, 0).ravel(), np.where(ok, y, 0).ravel(), o.ravel(), np.full(u.size, 0.02), np.zeros(7), prior, iterations=8, active=ok.ravel())
+    assert abs(p[0] - 0.3) < 0.02 and abs(p[1] - 0.02) < 0.005
+
+
+def test_hough_finds_the_pose_among_its_label_twins() -> None:
+    cam = CameraModel()
+    v = np.arange(110, 200, 6) + 0.5
+    g0, g1 = cam.row_line(v)
+    truth = np.array([-0.6, 0.05] + [0.01] * PROFILE.n_knots)
+    u = predict_columns(truth, LANE.offsets_m, g0, g1)
+    ok = np.isfinite(u) & (u > 0) & (u < 320)
+    x = (g0[None, :, 0] + u * g1[None, :, 0])[ok]
+    y = (g0[None, :, 1] + u * g1[None, :, 1])[ok]
+    hyp = hough_hypotheses(x, y, np.ones(len(x)), LANE.offsets_m, HoughGrid(), n_peaks=3)
+    assert hyp.shape[1] == PROFILE.n_params
+    best = hyp[0]
+    assert abs(best[0] + 0.6) <= 0.15 and abs(best[1] - 0.05) <= 0.03
+
+
+def test_config_errors() -> None:
+    with pytest.raises(PerceptionConfigError, match="lane_width_m"):
+        LaneGeometry(lane_width_m=0.2)
+    with pytest.raises(PerceptionConfigError, match="mark_width_m"):
+        LaneGeometry(mark_width_m=2.0)
+    with pytest.raises(PerceptionConfigError, match="unknown"):
+        LaneGeometry.from_mapping({"lanes": 2})
+    with pytest.raises(PerceptionConfigError):
+        CurvatureProfile(n_knots=0)
+    assert LaneGeometry().spacing_m == pytest.approx(2.925)
