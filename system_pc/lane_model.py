@@ -391,9 +391,9 @@ class HoughGrid:
     """The accumulator of `hough_hypotheses`: heading, curvature and offset cells."""
 
     heading_max_rad: float = 0.4
-    heading_cells: int = 33
+    heading_cells: int = 25
     curvature_max_1pm: float = 0.05
-    curvature_cells: int = 11
+    curvature_cells: int = 9
     offset_max_m: float = 5.0
     offset_cell_m: float = 0.1
 

@@ -1151,7 +1151,11 @@ class MarkDetector:
             return None
         pres = cand.present
         w = np.minimum(cand.strength[pres], 3.0)
-        hyp = hough_hypotheses(x[pres], y[pres], w, self._offsets, self.grid, n_peaks=3, profile=self.profile)
+        xv, yv = x[pres], y[pres]
+        if len(w) > 48:  # the strongest candidates are enough to vote (noise makes many weak ones)
+            top = np.argsort(-w)[:48]
+            xv, yv, w = xv[top], yv[top], w[top]
+        hyp = hough_hypotheses(xv, yv, w, self._offsets, self.grid, n_peaks=3, profile=self.profile)
         spacing = self.lane.spacing_m
         shift = np.zeros((3, self.profile.n_params))
         shift[:, 0] = [0.0, -spacing, spacing]
@@ -1160,7 +1164,10 @@ class MarkDetector:
             hyps = np.vstack([hyps, self._prev_fit.params[None]])
         if len(hyps) == 0:
             return None
-        hyps = self._refine(hyps, cand, x, y)
+        # refine every hypothesis once, keep the three best, refine those again
+        hyps = self._refine(hyps, cand, x, y, rounds=1)
+        score = self._score(hyps, cand, x, y)[0]
+        hyps = self._refine(hyps[np.argsort(-score)[:3]], cand, x, y, rounds=1)
         score, support, label, inlier, pred = self._score(hyps, cand, x, y)
         if self.config.use_statistics and self.statistics.n_samples > 0:
             # the prior of mark positions breaks ties between labellings of the same lines

@@ -12,7 +12,8 @@ Measured per frame: mark-position error [px] of every found mark against the ren
 truth (the mark's centre column on the scan row), lateral-offset error [m] and heading error
 [rad] against the telemetry, and whether the frame was usable (the road found). The detection
 rate counts found marks among the marks the ground truth puts in view on the scan rows; a found
-mark more than ``MISMATCH_PX`` from its true column counts as a mismatch.
+mark more than ``MISMATCH_PX`` from its true column counts as a mismatch. A frame *fails* when
+the road is not found or its lateral offset is off by more than ``GROSS_ERROR_M``.
 
 This module imports the simulator: it is test and benchmark tooling, never used by the
 System-PC at run time (which knows its camera only through `CameraModel`).
@@ -24,6 +25,7 @@ machine-readable last line.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import sys
@@ -38,7 +40,7 @@ from bridge.frame import decode_jpeg, encode_jpeg
 from bridge.noise import AnalogLink, NoiseConfig
 from simulator_pc.baseline import PurePursuit
 from simulator_pc.camera import CameraConfig, MarkTruth
-from simulator_pc.road import BUILTIN_TRACKS, builtin_track
+from simulator_pc.road import BUILTIN_TRACKS, Road, builtin_track
 from simulator_pc.simulation import Simulation, Telemetry
 from simulator_pc.vehicle import PRESETS
 from system_pc.calibration import CalibrationFrame, calibrate_homography
@@ -47,6 +49,9 @@ from system_pc.marks import MarkConfig
 from system_pc.perception import Perception, PerceptionConfig
 
 MISMATCH_PX = 3.0
+GROSS_ERROR_M = 0.5
+"""A usable frame whose lateral offset is off by more than this is a failure too (a wrong mark
+taken for another: the road model shifted by a lane)."""
 PRESET_NAMES = ("clean", "svideo", "camera-on-monitor", "harsh")
 TARGET_P95_M = {"clean": 0.10, "svideo": 0.15, "harsh": 0.30}
 TARGET_USABLE = 0.98
@@ -99,11 +104,16 @@ def drive(
                         break
 
 
+@functools.lru_cache(maxsize=8)
+def _road(track: str) -> Road:
+    return builtin_track(track)
+
+
 def truth_params(telemetry: Telemetry, track: str, knot_spacing_m: float, n_knots: int) -> NDArray[np.float64]:
     """The road pose in the lane model's parameters, from the simulator's truth (calibration)."""
-    road = builtin_track(track)
-    t = np.arange(n_knots) * knot_spacing_m
-    return np.concatenate([[telemetry.lateral_offset_m, telemetry.heading_error_rad], road.curvature_at(telemetry.s_m + t)])
+    road = _road(track)
+    t = np.arange(n_knots, dtype=np.float64) * knot_spacing_m
+    return np.concatenate([[telemetry.lateral_offset_m, telemetry.heading_error_rad], road.curvature_at(np.asarray(telemetry.s_m + t, dtype=np.float64))])
 
 
 @dataclass
@@ -153,6 +163,8 @@ class Metrics:
             "mismatch_rate": self.marks_mismatched / max(self.marks_found, 1),
             "marks_time_p50_us": pct(ts, 50),
             "marks_time_p99_us": pct(ts, 99),
+            "gross_error_fraction": float(np.count_nonzero(lat > GROSS_ERROR_M)) / max(self.frames, 1),
+            "failure_fraction": (self.frames - self.usable + float(np.count_nonzero(lat > GROSS_ERROR_M))) / max(self.frames, 1),
             "guided_fraction": self.guided / max(self.frames, 1),
             "full_search_fraction": self.full_search / max(self.frames, 1),
         }
@@ -271,7 +283,8 @@ def _fmt(row: dict[str, float]) -> str:
         f"usable={100 * row['usable_fraction']:6.2f}% lat p50={row['lateral_p50_m']:.3f} "
         f"p95={row['lateral_p95_m']:.3f} m  head p95={row['heading_p95_rad']:.4f} rad  "
         f"mark p50={row['mark_p50_px']:.2f} p95={row['mark_p95_px']:.2f} px  "
-        f"det={100 * row['detection_rate']:.1f}% mism={100 * row['mismatch_rate']:.2f}%  "
+        f"det={100 * row['detection_rate']:.1f}% mism={100 * row['mismatch_rate']:.2f}% "
+        f"fail={100 * row['failure_fraction']:.2f}%  "
         f"marks t p50={row['marks_time_p50_us']:.0f} p99={row['marks_time_p99_us']:.0f} us  "
         f"guided={100 * row['guided_fraction']:.1f}%"
     )

@@ -13,6 +13,8 @@ Search: an exact KD-tree (`scipy.spatial.cKDTree`) over the first ``n_indexed`` 
 linear scan over the situations added since (the "tail"); the tree is rebuilt in batches when
 the tail reaches ``max(rebuild_min, rebuild_fraction * n_indexed)`` (capped by ``rebuild_max``),
 so growth costs amortised O(log n) per insertion while a query never misses a new situation.
+A rebuild takes tens of milliseconds at 100,000 situations (one frame in 2,048 new situations
+pays it); the tail scan costs about a microsecond per hundred situations.
 ``eps > 0`` asks the tree for an approximate answer (each distance within a factor 1 + eps of
 the true k-th nearest — scipy's guarantee), which is faster in high dimensions.
 
@@ -55,7 +57,7 @@ class SituationConfig:
     """Approximation factor of the KD-tree query (0 = exact)."""
     rebuild_min: int = 256
     rebuild_fraction: float = 0.125
-    rebuild_max: int = 8192
+    rebuild_max: int = 2048
 
     def __post_init__(self) -> None:
         def fail(name: str, why: str) -> None:
