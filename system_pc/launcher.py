@@ -81,6 +81,19 @@ class ManagedProcess:
             if line.startswith(prefix):
                 return line
 
+    def skip_pending(self) -> int:
+        """Forget the lines read so far, so the next wait sees only what comes after now."""
+        n = 0
+        while True:
+            try:
+                line = self._queue.get_nowait()
+            except queue.Empty:
+                return n
+            if line is None:  # keep the end-of-output marker for later waits
+                self._queue.put(None)
+                return n
+            n += 1
+
     def wait(self, timeout_s: float | None = None) -> int:
         try:
             return self.proc.wait(timeout=timeout_s)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from system_pc.acsd import AcsdConfig
 from system_pc.agent import Agent, AgentConfig
 from system_pc.errors import ConfigError, KnowledgeError
 from system_pc.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
@@ -34,15 +35,28 @@ from system_pc.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
 
 _SITUATIONS_PREFIX = "situations."
 
+DEFAULT_ACSD = AcsdConfig(lateral_bins=7, heading_bins=7, heading_range_rad=0.1)
+"""Steering needs both where the vehicle is and where it points: 7 lateral x 7 heading bins
+(heading over +-0.1 rad, about four times the heading estimate's p95 error)."""
+
 
 @dataclass(frozen=True)
 class LearnerConfig:
     """Everything one learning System-PC needs. Loaded with `from_mapping` (TOML tables)."""
 
-    agent: AgentConfig = field(default_factory=lambda: AgentConfig(alpha=0.2, gamma=0.8, epsilon=0.1))
-    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    agent: AgentConfig = field(default_factory=lambda: AgentConfig(alpha=0.3, gamma=0.95, epsilon=0.1, k_share=5))
+    """Defaults chosen by measurement (notes in the README): gamma 0.95 looks ~20 frames (0.8 s)
+    ahead, enough to see where a heading leads; kNN value sharing over 5 neighbours spreads
+    what one situation learns to the adjacent ones."""
+    perception: PerceptionConfig = field(default_factory=lambda: PerceptionConfig(acsd=DEFAULT_ACSD))
     reward: LateralRewardConfig = field(default_factory=LateralRewardConfig)
     smoothness: SmoothnessConfig = field(default_factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250))
+    heading_weight: float = 1.0
+    """Weight of the driving-angle term of the reward (task (b)): the reward drops by
+    ``heading_weight * min(|heading| / heading_scale_rad, 1)^2``; 0 = the paper's pure lateral
+    reward. Measured: with 1.0 the loop leaves the road ~7x less often while learning and stays
+    on it after 6,000 actions, where the lateral reward alone does not yet."""
+    heading_scale_rad: float = 0.1
     k_neighbours: int = 5
     """Neighbours returned by the kNN search (logged; used for value sharing when agent.k_share > 1)."""
     new_situation_radius: float = 0.5
@@ -54,7 +68,7 @@ class LearnerConfig:
     def from_mapping(cls, data: Mapping[str, Any]) -> LearnerConfig:
         if not isinstance(data, Mapping):
             raise ConfigError(f"learner config must be a table, got {type(data).__name__}")
-        known = {"agent", "perception", "reward", "smoothness", "k_neighbours", "new_situation_radius", "situation_capacity", "seed"}
+        known = {"agent", "perception", "reward", "smoothness", "k_neighbours", "new_situation_radius", "situation_capacity", "seed", "heading_weight", "heading_scale_rad"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError(f"learner config: unknown field(s) {', '.join(unknown)}")
@@ -64,13 +78,15 @@ class LearnerConfig:
         smooth = SmoothnessConfig.from_mapping(smooth_map) if smooth_map else base.smoothness
         return cls(
             agent=agent,
-            perception=PerceptionConfig.from_mapping(data.get("perception", {})),
+            perception=PerceptionConfig.from_mapping(_with_default_acsd(data.get("perception", {}))),
             reward=LateralRewardConfig.from_mapping(data.get("reward", {})),
             smoothness=smooth,
             k_neighbours=int(data.get("k_neighbours", base.k_neighbours)),
             new_situation_radius=float(data.get("new_situation_radius", base.new_situation_radius)),
             situation_capacity=int(data.get("situation_capacity", base.situation_capacity)),
             seed=int(data.get("seed", base.seed)),
+            heading_weight=float(data.get("heading_weight", base.heading_weight)),
+            heading_scale_rad=float(data.get("heading_scale_rad", base.heading_scale_rad)),
         )
 
     def to_mapping(self) -> dict[str, Any]:
@@ -82,6 +98,13 @@ class LearnerConfig:
             "seed": self.seed,
             "acsd": dict(self.perception.acsd.__dict__),
         }
+
+
+def _with_default_acsd(perception: Any) -> Any:
+    if not isinstance(perception, Mapping):
+        return perception  # PerceptionConfig.from_mapping reports the type error
+    acsd = {**DEFAULT_ACSD.__dict__, **dict(perception.get("acsd", {}))}
+    return {**dict(perception), "acsd": acsd}
 
 
 @dataclass(frozen=True)
@@ -183,7 +206,7 @@ class Learner:
         t1 = time.perf_counter()
         match = match_state(acsd, self.situations, self.config.perception.acsd, k=self.config.k_neighbours, grow=self.learn or len(self.situations) == 0)
         t2 = time.perf_counter()
-        reward = lateral_reward(acsd, self.config.reward) if self.agent.pending is not None else None
+        reward = self.reward(acsd) if self.agent.pending is not None else None
         neighbours = match.neighbours if self.config.agent.k_share > 1 else None
         action = self.agent.act(match.state, reward, neighbours=neighbours)
         self.situations.record_action(match.state, action)
@@ -213,6 +236,14 @@ class Learner:
             marks_xy=marks_xy,
             timings_ms=timings,
         )
+
+    def reward(self, acsd: Any) -> float:
+        """The reward generated from one image: lateral deviation (and optionally the angle)."""
+        r = lateral_reward(acsd, self.config.reward)
+        w = self.config.heading_weight
+        if w > 0 and acsd.road_found:
+            r -= w * min(abs(acsd.heading_error_rad) / self.config.heading_scale_rad, 1.0) ** 2
+        return r
 
     # -- analysis -------------------------------------------------------------------------------
     def smoothness(self) -> float | None:
