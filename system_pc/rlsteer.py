@@ -3,11 +3,13 @@
 * ``rlsteer loop``: the two-PC loop on this machine (converter box, Simulator-PC, System-PC as
   three processes over zenoh and CAN), N actions, a printed summary and a rerun recording.
 * ``rlsteer experiment NAME``: the paper's experiments in-process (`system_pc.experiments`).
+* ``rlsteer replay FILE``: the System-PC offline on a wire recording, deterministically.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -32,6 +34,14 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--rerun-connect", help="also stream into a live rerun viewer at this URL")
     lp.add_argument("--corrupt-fraction", type=float, default=0.0, help="fault injection: fraction of corrupted frames")
     lp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    rp = sub.add_parser("replay", help="re-run the System-PC offline on a wire recording (system-pc run --record)")
+    rp.add_argument("recording", type=Path)
+    rp.add_argument("--knowledge", type=Path, help="knowledge base to start from (read only)")
+    rp.add_argument("--seed", type=int, default=0)
+    rp.add_argument("--no-learn", action="store_true", help="evaluate greedily instead of learning")
+    rp.add_argument("--save", type=Path, help="write the knowledge learned during the replay here")
+    rp.add_argument("--max-frames", type=int, default=0)
+    rp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ex = sub.add_parser("experiment", help="run one of the paper's experiments in-process", add_help=False)
     ex.add_argument("rest", nargs=argparse.REMAINDER)
     return p
@@ -44,6 +54,14 @@ def main(argv: list[str] | None = None) -> int:
             from system_pc.experiments import main as experiment_main
 
             return int(experiment_main(args.rest))
+        if args.command == "replay":
+            from system_pc.replay import replay
+
+            out = replay(args.recording, knowledge=args.knowledge, seed=args.seed, learn=not args.no_learn, save_to=args.save, max_frames=args.max_frames)
+            print(f"rlsteer replay: {out['frames']} frames -> actions {out['actions_sha256'][:16]}..., {out['situations']} situations, {out['unusable_frames']} unusable")
+            if args.json:
+                print(json.dumps(out))
+            return 0
         from system_pc.loop import LoopConfig, print_summary, run_loop
 
         cfg = LoopConfig(

@@ -163,3 +163,17 @@ def test_corrupt_frames_and_garbage_can_are_counted_and_learning_continues(loop_
     assert s["video_corrupt"] > 0 and m["corrupted_frames_sent"] > 0
     assert m["eps_rejected_total"] > 0  # garbage STEERING_CMD frames rejected by the EPS checks
     assert sim.proc.returncode == 0
+
+
+def test_recorded_wire_traffic_replays_deterministically(tmp_path: Path) -> None:
+    rec = tmp_path / "wire.rlrec"
+    summary = run_loop(LoopConfig(actions=300, run_dir=tmp_path / "run", rerun=False, extra_system_args=("--record", str(rec))))
+    assert summary["actions"] == 300
+    from system_pc.replay import replay
+
+    a = replay(rec, seed=3)
+    b = replay(rec, seed=3)
+    c = replay(rec, seed=4)
+    assert a["frames"] >= 300 and a["unusable_frames"] == 0
+    assert a["actions_sha256"] == b["actions_sha256"]  # same seed, same knowledge: same actions
+    assert a["actions_sha256"] != c["actions_sha256"]  # exploration draws differ with the seed

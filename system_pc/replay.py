@@ -1,0 +1,72 @@
+"""``rlsteer replay FILE``: re-run the System-PC offline on recorded wire traffic.
+
+`system-pc run --record FILE` writes every arriving frame (JPEG bytes + header + receive time).
+Replaying hands those frames to the same `Learner` the live System-PC uses, without links,
+as fast as it can: the same seed and the same starting knowledge give the same actions, frame
+for frame (``actions_sha256`` in the summary). A live run can differ from its replay where the
+simulator signalled episode restarts over CAN, which the video recording does not carry;
+a restart of the simulator's frame numbering is seen in the video and handled alike.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bridge.sources import RecordingFrameSource
+from system_pc.errors import PerceptionInputError
+from system_pc.knowledge import load_knowledge, save_knowledge
+from system_pc.learner import Learner, LearnerConfig
+
+
+def replay(
+    recording: Path,
+    *,
+    knowledge: Path | None = None,
+    seed: int = 0,
+    learn: bool = True,
+    save_to: Path | None = None,
+    max_frames: int = 0,
+) -> dict[str, Any]:
+    snapshot = load_knowledge(knowledge) if knowledge is not None else None
+    learner = Learner(LearnerConfig.from_mapping({"seed": seed}), np.random.default_rng(seed), snapshot=snapshot, learn=learn)
+    digest = hashlib.sha256()
+    actions: list[int] = []
+    unusable = 0
+    last_seq: int | None = None
+    t0 = time.perf_counter()
+    with RecordingFrameSource(recording) as source:
+        while not source.at_end and (max_frames <= 0 or len(actions) < max_frames):
+            frame = source.read(timeout_s=0.0)
+            if frame is None:
+                continue
+            restart = last_seq is not None and frame.header.seq < last_seq
+            last_seq = frame.header.seq
+            try:
+                step = learner.step(frame.image, episode_start=restart or not actions)
+            except PerceptionInputError:
+                unusable += 1
+                continue
+            actions.append(step.action)
+            digest.update(bytes([step.action]))
+        stats = source.stats
+    wall = time.perf_counter() - t0
+    if save_to is not None and learn:
+        save_knowledge(save_to, learner.snapshot({"replayed_from": str(recording)}))
+    return {
+        "recording": str(recording),
+        "frames": len(actions),
+        "actions_sha256": digest.hexdigest(),
+        "action_histogram": np.bincount(np.asarray(actions, dtype=np.int64), minlength=11).tolist() if actions else [0] * 11,
+        "unusable_frames": unusable,
+        "corrupt_records": getattr(stats, "corrupt", 0),
+        "situations": len(learner.situations),
+        "smoothness": learner.smoothness(),
+        "frames_per_s": round(len(actions) / wall, 1) if wall > 0 else None,
+        "seed": seed,
+        "learn": learn,
+    }

@@ -1,0 +1,90 @@
+"""The Learner glue: one image -> one action, persistence, configuration errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from simulator_pc.road import builtin_track
+from simulator_pc.simulation import Simulation
+from simulator_pc.vehicle import vehicle_preset
+from system_pc.errors import ConfigError, KnowledgeError
+from system_pc.knowledge import load_knowledge, save_knowledge
+from system_pc.learner import Learner, LearnerConfig
+
+
+def _drive(learner: Learner, n: int, seed: int = 0) -> list[int]:
+    road, params = builtin_track("gentle"), vehicle_preset("compact")
+    sim = Simulation(road, params)
+    sim.reset(np.random.default_rng(seed), random_start=True)
+    actions = []
+    for i in range(n):
+        step = learner.step(sim.render(), episode_start=i == 0)
+        actions.append(step.action)
+        sim.step(params.command_to_steer_rad(step.action))
+        if sim.done:
+            sim.reset(random_start=True)
+            learner.end_episode()
+    return actions
+
+
+def test_steps_learn_and_grow_situations() -> None:
+    learner = Learner(LearnerConfig.from_mapping({"seed": 1}))
+    actions = _drive(learner, 300)
+    assert set(actions) <= set(range(11)) and len(set(actions)) > 3
+    assert len(learner.situations) >= 3
+    assert learner.agent.table.counts.sum() >= 290  # every transition but episode starts updated
+    assert learner.smoothness() is not None
+
+
+def test_same_seed_same_actions() -> None:
+    a = _drive(Learner(LearnerConfig.from_mapping({"seed": 5})), 200)
+    b = _drive(Learner(LearnerConfig.from_mapping({"seed": 5})), 200)
+    assert a == b
+
+
+def test_snapshot_round_trip_resumes_the_same_knowledge(tmp_path: Path) -> None:
+    learner = Learner(LearnerConfig.from_mapping({"seed": 2}))
+    _drive(learner, 250)
+    path = tmp_path / "kb.db"
+    save_knowledge(path, learner.snapshot({"note": "test"}))
+    snap = load_knowledge(path)
+    resumed = Learner(LearnerConfig.from_mapping({"seed": 2}), snapshot=snap)
+    np.testing.assert_array_equal(resumed.agent.table.q[: snap.n_states], learner.agent.table.q[: snap.n_states])
+    assert len(resumed.situations) == len(learner.situations)
+    np.testing.assert_array_equal(resumed.situations.vectors, learner.situations.vectors)
+    # the mark statistics came back too: the guided search is ready at once
+    assert resumed.perception.statistics.n_samples == learner.perception.statistics.n_samples
+
+
+def test_knowledge_of_another_granularity_is_refused(tmp_path: Path) -> None:
+    learner = Learner(LearnerConfig.from_mapping({"seed": 2}))
+    _drive(learner, 50)
+    path = tmp_path / "kb.db"
+    save_knowledge(path, learner.snapshot())
+    other = LearnerConfig.from_mapping({"perception": {"acsd": {"lateral_bins": 11, "heading_bins": 1}}})
+    with pytest.raises(KnowledgeError, match="granularity"):
+        Learner(other, snapshot=load_knowledge(path))
+
+
+def test_heading_term_of_the_reward() -> None:
+    learner = Learner(LearnerConfig.from_mapping({"heading_weight": 1.0}))
+
+    class A:
+        lateral_offset_m = 0.0
+        road_found = True
+        heading_error_rad = 0.05
+
+    assert learner.reward(A()) == pytest.approx(1.0 - 0.25)  # (0.05 / 0.1)^2
+    A.heading_error_rad = 1.0
+    assert learner.reward(A()) == pytest.approx(0.0)  # capped at the scale
+    plain = Learner(LearnerConfig.from_mapping({"heading_weight": 0.0}))
+    assert plain.reward(A()) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("bad", [{"speed": 3}, {"agent": {"alpha": 2.0}}, {"perception": {"acsd": {"lateral_bins": 0}}}])
+def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
+    with pytest.raises((ConfigError, ValueError)):
+        LearnerConfig.from_mapping(bad)
