@@ -205,6 +205,52 @@ class CameraModel:
         g1 = np.stack([cx[:, 1], cy[:, 1]], axis=-1).reshape(vv.shape + (2,))
         return g0, g1
 
+    @property
+    def ground_homography(self) -> FloatArray:
+        """3x3 map of observed pixels (u, v, 1) to vehicle-frame ground points (x, y, 1), homogeneous.
+
+        The pinhole's ground intersection is linear in homogeneous coordinates: a ray
+        ``(b, a, 1)`` (b = (u - cx)/f, a = (v - cy)/f) meets the ground at
+        ``[fwd, left, w] = [h (cos p - a sin p), -h b, a cos p + sin p]``; yaw and mounting are
+        a rigid motion, the monitor's perspective a homography: so is the product. Normalised
+        so that w > 0 below the horizon.
+        """
+        f = self.focal_px
+        cx, cy = self.principal_u_px, self.principal_v_px
+        pitch = math.radians(self.pitch_deg)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        h = self.height_m
+        kinv = np.array([[1.0 / f, 0.0, -cx / f], [0.0, 1.0 / f, -cy / f], [0.0, 0.0, 1.0]])
+        pin = np.array([[0.0, -h * sp, h * cp], [-h, 0.0, 0.0], [0.0, cp, sp]])
+        yaw = math.radians(self.yaw_deg)
+        cyw, syw = math.cos(yaw), math.sin(yaw)
+        mount = np.array([[cyw, -syw, self.forward_m], [syw, cyw, self.lateral_m], [0.0, 0.0, 1.0]])
+        hom = self.homography_matrix
+        g = np.eye(3) if hom is None else np.linalg.inv(hom)
+        m = mount @ pin @ kinv @ g
+        if m[2] @ np.array([self.principal_u_px, float(self.height_px), 1.0]) < 0:
+            m = -m
+        return np.asarray(m, dtype=np.float64)
+
+    def row_ground(self, v: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Exact ground of image rows v: ``ground(u) = (g0 + u g1) / (1 + c u)``: (g0, g1, c).
+
+        c = 0 for a camera without a homography (the map along a row is then affine, `row_line`).
+        Rows at or above the horizon give NaN.
+        """
+        vv = np.asarray(v, dtype=np.float64)
+        m = self.ground_homography
+        q = m[:, 1][None, :] * vv.reshape(-1, 1) + m[:, 2][None, :]  # (n, 3): the u = 0 point
+        qw = q[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok = qw > 1e-12
+            qw = np.where(ok, qw, np.nan)
+            g0 = q[:, :2] / qw[:, None]
+            g1 = m[None, :2, 0] / qw[:, None]
+            c = m[2, 0] / qw
+        shape = vv.shape
+        return g0.reshape(shape + (2,)), g1.reshape(shape + (2,)), c.reshape(shape)
+
     def metres_per_px(self, v: ArrayLike) -> FloatArray:
         """Ground distance [m] covered by one pixel step along image rows v (NaN above the horizon)."""
         _, g1 = self.row_line(v)

@@ -338,12 +338,28 @@ def _stable_root(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
         return np.where(np.abs(q) > 1e-12, c / q, np.nan)
 
 
+def _row_quadratic(
+    k: FloatArray, d: FloatArray | float, n0: FloatArray | float, n1: FloatArray | float, o: FloatArray,
+    gx0: FloatArray, gy0: FloatArray, gx1: FloatArray, gy1: FloatArray, c: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Coefficients of f(P(u)) (1 + c u)^2 = a u^2 + b u + c0 along a row P(u) = (g0 + u g1)/(1 + c u)."""
+    one = 1.0 - k * d
+    na = gx0 * n0 + gy0 * n1
+    nb = gx1 * n0 + gy1 * n1
+    cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
+    a = k * (gx1 * gx1 + gy1 * gy1) / 2.0 - one * c * nb + cc * c * c
+    b = k * (gx0 * gx1 + gy0 * gy1) - one * (nb + c * na) + 2.0 * c * cc
+    c0 = k * (gx0 * gx0 + gy0 * gy0) / 2.0 - one * na + cc
+    return a, b, c0
+
+
 def predict_columns(
     params: FloatArray,
     offsets: FloatArray,
     g0: FloatArray,
     g1: FloatArray,
     profile: CurvatureProfile = DEFAULT_PROFILE,
+    gc: FloatArray | None = None,
 ) -> FloatArray:
     """Image column of every mark on every scan row: shape (..., M, R) for params (..., P).
 
@@ -359,26 +375,19 @@ def predict_columns(
     n0, n1 = np.sin(psi), np.cos(psi)
     gx0, gy0 = g0[:, 0], g0[:, 1]
     gx1, gy1 = g1[:, 0], g1[:, 1]
+    c = np.zeros(len(g0)) if gc is None else gc
     o = offsets[:, None]
     kn = p[..., None, None, 2:]
-    x_at: FloatArray = np.broadcast_to(gx0, gx0.shape)
-    refine = bool(np.any(gx1 != 0))
+    refine = bool(np.any(gx1 != 0) or np.any(c != 0))
     u = np.full(np.broadcast_shapes(d.shape, o.shape, gx0.shape), np.nan)
+    x_at: FloatArray = np.broadcast_to(gx0, gx0.shape)
     for it in range(2 if refine else 1):
         if it:
-            x_at = gx0 + gx1 * np.where(np.isfinite(u), u, 0.0)
+            uu = np.where(np.isfinite(u), u, 0.0)
+            x_at = (gx0 + gx1 * uu) / (1.0 + c * uu)
         k = np.sum(profile.basis(x_at) * kn, axis=-1)
-        a = k * (gx1 * gx1 + gy1 * gy1) / 2.0
-        b = k * (gx0 * gx1 + gy0 * gy1) - (1.0 - k * d) * (gx1 * n0 + gy1 * n1)
-        c = (
-            k * (gx0 * gx0 + gy0 * gy0) / 2.0
-            - (1.0 - k * d) * (gx0 * n0 + gy0 * n1)
-            - d
-            + k * d * d / 2.0
-            + o
-            - k * o * o / 2.0
-        )
-        u = _stable_root(np.broadcast_to(a, c.shape), np.broadcast_to(b, c.shape), c)
+        a, b, c0 = _row_quadratic(k, d, n0, n1, o, gx0, gy0, gx1, gy1, c)
+        u = _stable_root(np.broadcast_to(a, c0.shape), np.broadcast_to(b, c0.shape), c0)
     return u
 
 
@@ -440,7 +449,9 @@ def hough_hypotheses(
     ok = np.isfinite(cell) & (cell >= 0) & (cell < D)
     flat = (np.arange(K)[:, None, None, None] * P + np.arange(P)[None, :, None, None]) * D
     idx = (flat + np.where(ok, cell, 0)).astype(np.int64)
-    wts = np.broadcast_to(weight[None, None, None, :], idx.shape)
+    # far points vote with less weight: a coarse heading or curvature cell moves them the most
+    near = weight * np.minimum(1.0, (10.0 / np.maximum(x, 1.0)) ** 2)
+    wts = np.broadcast_to(near[None, None, None, :], idx.shape)
     acc = np.bincount(idx[ok], weights=wts[ok], minlength=K * P * D).astype(np.float64).reshape(K, P, D)
     sm = acc.copy()
     sm[:, :, 1:] += 0.5 * acc[:, :, :-1]
@@ -518,14 +529,11 @@ def predict_rows(
     params: FloatArray, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray
 ) -> FloatArray:
     """`predict_columns` for one hypothesis when every row lies at one distance (camera without
-    yaw): the effective curvature is one number per row, ``row_basis @ knots``. Shape (M, R)."""
+    yaw or homography): the effective curvature is one number per row, ``row_basis @ knots``.
+    Shape (M, R)."""
     d, psi = float(params[0]), float(params[1])
     n0, n1 = math.sin(psi), math.cos(psi)
     k = row_basis @ params[2:]
-    gx0, gy0, gx1, gy1 = g0[:, 0], g0[:, 1], g1[:, 0], g1[:, 1]
-    a = k * (gx1 * gx1 + gy1 * gy1) / 2.0
-    b = k * (gx0 * gx1 + gy0 * gy1) - (1.0 - k * d) * (gx1 * n0 + gy1 * n1)
-    c0 = k * (gx0 * gx0 + gy0 * gy0) / 2.0 - (1.0 - k * d) * (gx0 * n0 + gy0 * n1) - d + k * d * d / 2.0
-    o = offsets[:, None]
-    c = c0 + o - k * o * o / 2.0
-    return _stable_root(np.broadcast_to(a, c.shape), np.broadcast_to(b, c.shape), c)
+    zero = np.zeros(len(g0))
+    a, b, c0 = _row_quadratic(k, d, n0, n1, offsets[:, None], g0[:, 0], g0[:, 1], g1[:, 0], g1[:, 1], zero)
+    return _stable_root(np.broadcast_to(a, c0.shape), np.broadcast_to(b, c0.shape), c0)

@@ -2,31 +2,38 @@
 
 The paper's System-PC finds the road marks "with edge operators" helped by "a self-created
 statistical database storing the conditional probabilities of road mark positions", which makes
-the extraction "faster and more reliable". This module is that part:
+the extraction "faster and more reliable". This module is that part.
 
 1. **Scan rows.** Marks are searched only on a few configurable image rows (`MarkConfig`: by
-   ground distance ahead of the camera, or explicit rows). Each scan row is the mean of a small
-   band of image lines, which averages sensor noise and the field combing of interlaced video.
-2. **Edge operators.** Along each scan row a box derivative whose size follows the expected mark
-   width on that row (from the camera model) finds rising and falling edges; a mark is a rising
-   edge followed directly by a falling edge at a plausible width (an edge *pair*: a step from
-   asphalt to grass is not a mark). Edges are located to sub-pixel precision by a parabola
-   through the operator's peak. Thresholds are relative to each row's own robust noise level
-   and brightness (median absolute deviation), so brightness/contrast drift, vignetting and
-   flicker do not move them.
-3. **The statistical database** (`MarkStatistics`), learned online from confident frames only:
-   per mark and scan row, P(column) (the prior), P(column | the mark's column on the scan row
-   below) (vertical), and P(column | the column predicted from the previous frame) (temporal).
-   The guided search (`MarkDetector`) looks for each mark first in the most probable window of
-   the temporal distribution, checks each pick against the vertical table, and fits the road
-   model; only when that fails (or the database is still empty for most rows) it falls back to
-   the full search: every edge pair of every row votes in a Hough space of the road model
-   (`lane_model.hough_hypotheses`), and the hypotheses are scored on positive and negative
-   evidence (a solid edge line that the model puts in view must be seen; the dashed centre
-   line need not). The prior weights the labelling of hypotheses in that fall-back.
+   ground distance ahead of the camera, or explicit rows), of one field of an interlaced picture
+   (the analog link's two fields are 20-40 ms apart). The camera model says how wide a mark is
+   on each row and where a row lies on the ground.
+2. **Edge operators** (`find_candidates`). A mark is a bright stripe between a rising and a
+   falling edge: two box-mean edge operators one mark-width apart, taking the smaller of the two
+   contrasts (a step from asphalt to grass has only one edge), thresholded against the row's
+   own robust noise level and brightness (so gain/offset drift, vignetting and flicker cancel).
+   Each stripe's edges are then located to sub-pixel precision with a box derivative and a
+   parabola through its peak; the mark's position is the middle of its edges. A mark cut by
+   the image border is not measured.
+3. **Road model** (`lane_model`): the marks' ground points are fitted with three concentric
+   mark curves (offset d, heading psi, a piecewise-linear curvature profile), robustly.
+4. **The statistical database** (`MarkStatistics`), learned online from confident frames:
+   per mark and scan row, P(column) (prior), P(column | the mark on the scan row below)
+   (vertical) and P(column | the column the previous frame's road model predicts) (temporal).
+   The *guided search* (`MarkDetector._track`) evaluates the stripe operator only inside each
+   mark's most probable window of the temporal distribution, accepts a weaker mark there (the
+   database vouches for the place), drops picks improbable given the row below, and refits the
+   road from the previous frame's. Only when that fails — or right after a jump — comes the
+   *full search*: every stripe of every row votes in a Hough space of the road model
+   (`lane_model.hough_hypotheses`), the hypotheses (and their label-shifted twins: one line
+   could be any of the three marks) are refined and scored on positive and negative evidence (a
+   solid edge line the model puts in view must be seen, the dashed centre need not), with the
+   learned prior breaking ties between labellings.
 
-The statistics persist with the knowledge base through `MarkStatistics.to_arrays()` /
-`from_arrays()`.
+``search="tracking"`` runs the guided search with fixed windows and no database, ``"full"`` the
+full search on every frame: the baselines against which the database is measured
+(`bench/perception_accuracy.py`). The statistics persist with the knowledge base through
+`MarkStatistics.to_arrays()` / `from_arrays()`.
 """
 
 from __future__ import annotations
@@ -251,7 +258,9 @@ class ScanGeometry:
     band_rows: int
     g0: FloatArray
     g1: FloatArray
-    """Ground line of each scan row: ground(u) = g0 + u g1 (vehicle frame) [m]."""
+    gc: FloatArray
+    """Ground of each scan row: ground(u) = (g0 + u g1) / (1 + gc u) (vehicle frame) [m];
+    gc = 0 (affine) for a camera without a homography."""
     metres_per_px: FloatArray
     mark_px: FloatArray
     """Expected width of a mark on each scan row [px]."""
@@ -307,8 +316,12 @@ class ScanGeometry:
         v = rows.astype(np.float64) + 0.5
         if np.any(v <= camera.horizon_v_px + 0.5):
             raise PerceptionConfigError("marks: a scan row lies above the horizon")
-        g0, g1 = camera.row_line(v)
-        mpp = np.hypot(g1[:, 0], g1[:, 1])
+        g0, g1, gc = camera.row_ground(v)
+        # ground size of a pixel step at the row's centre: |d ground / du|
+        uc = w / 2.0
+        den = 1.0 + gc * uc
+        dpx = (g1 * den[:, None] - (g0 + uc * g1) * gc[:, None]) / (den * den)[:, None]
+        mpp = np.hypot(dpx[:, 0], dpx[:, 1])
         mark_px = lane.mark_width_m / mpp
         op = np.clip(np.rint(0.5 * mark_px), 1, max(1, w // 40)).astype(np.int64)
         stripe = np.clip(np.rint(mark_px), 1, max(1, w // 16)).astype(np.int64)
@@ -332,9 +345,9 @@ class ScanGeometry:
         fits = (x - gp - fl >= 0) & (x + sw + gp + fl <= w)
         dfits = (x >= k) & (x <= w - k)
         row_basis = None
-        if np.all(np.abs(g1[:, 0]) < 1e-12):
+        if np.all(np.abs(g1[:, 0]) < 1e-12) and np.all(np.abs(gc) < 1e-15):
             row_basis = config.profile.basis(g0[:, 0])
-        return cls(rows, v, band, g0, g1, mpp, mark_px, op, stripe, flank, gap, wmax, w, h, index, fits, dfits, row_basis)
+        return cls(rows, v, band, g0, g1, gc, mpp, mark_px, op, stripe, flank, gap, wmax, w, h, index, fits, dfits, row_basis)
 
 
 # -------------------------------------------------------------------------------------------
@@ -355,11 +368,6 @@ class Candidates:
     @property
     def count(self) -> int:
         return int(np.count_nonzero(self.present))
-
-    def at_least(self, strength: float) -> Candidates:
-        """The candidates at least this strong (the others masked out)."""
-        keep = self.present & (self.strength >= strength)
-        return Candidates(self.centre_px, self.left_px, self.right_px, np.where(keep, self.strength, 0.0), keep)
 
 
 def scan_bands(image: NDArray[Any], geometry: ScanGeometry) -> NDArray[np.float32]:
@@ -502,20 +510,6 @@ def _vertex2(v: FloatArray, j: IntArray, rows: IntArray) -> FloatArray:
     return np.minimum(np.maximum(off, -0.5), 0.5)
 
 
-def _vertex(v: FloatArray, j: IntArray) -> FloatArray:
-    """Sub-pixel offset of the maximum of v (..., n) at index j (..., 1) from a parabola."""
-    n = v.shape[-1]
-    b = np.take_along_axis(v, j, axis=-1)[..., 0]
-    a = np.take_along_axis(v, np.maximum(j - 1, 0), axis=-1)[..., 0]
-    c = np.take_along_axis(v, np.minimum(j + 1, n - 1), axis=-1)[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(np.isfinite(a), a, b)
-        c = np.where(np.isfinite(c), c, b)
-        den = a - 2.0 * b + c
-        off = np.where(np.abs(den) > 1e-9, 0.5 * (a - c) / den, 0.0)
-    return np.clip(np.nan_to_num(off), -0.5, 0.5)
-
-
 def _parabola(d: FloatArray, base: IntArray, i: IntArray, W: int) -> FloatArray:
     """Sub-pixel offset of the extremum of flat d at row base + i from a parabola through 3 samples."""
     a, b, c = d[base + np.maximum(i - 1, 0)], d[base + i], d[base + np.minimum(i + 1, W)]
@@ -585,7 +579,7 @@ class MarkStatistics:
         self.temporal = np.zeros((N_MARKS, self.n_rows, 2 * T + 1))
         self.n_frames = 0
         self.refresh_every = 8
-        self._pending = 0
+        self._buffer: list[tuple[FloatArray, FloatArray]] = []
         self._windows: tuple[FloatArray, FloatArray, BoolArray, FloatArray] | None = None
         self._vertical: tuple[FloatArray, BoolArray] | None = None
 
@@ -643,29 +637,41 @@ class MarkStatistics:
 
     # -- learning ---------------------------------------------------------------------------
     def learn(self, columns: FloatArray, valid: BoolArray, predicted_prev: FloatArray | None) -> None:
-        """Add one confident frame: ``columns`` (M, R) found, ``predicted_prev`` (M, R) or None."""
-        m_idx, r_idx = np.nonzero(valid)
-        if len(m_idx) == 0:
+        """Add one confident frame: ``columns`` (M, R) found, ``predicted_prev`` (M, R) or None.
+
+        Frames are buffered and counted in batches of ``refresh_every`` (one vectorised update
+        instead of one per frame); `flush` applies the buffer at once (done before persisting).
+        """
+        if not np.any(valid):
             return
-        u = columns[m_idx, r_idx]
-        b = self.column_bin(u)
-        np.add.at(self.prior, (m_idx, r_idx, b), 1.0)
-        below = valid[:, :-1] & valid[:, 1:]
-        vm, vr = np.nonzero(below)
-        if len(vm):
-            a = self.column_bin(columns[vm, vr])
-            bb = self.column_bin(columns[vm, vr + 1])
-            np.add.at(self.vertical, (vm, vr + 1, a, bb), 1.0)
-        if predicted_prev is not None:
-            pp = predicted_prev[m_idx, r_idx]
+        prev = np.full(columns.shape, np.nan) if predicted_prev is None else predicted_prev
+        self._buffer.append((np.where(valid, columns, np.nan), prev))
+        self.n_frames += 1
+        if len(self._buffer) >= self.refresh_every or self._windows is None:
+            self.flush()
+
+    def flush(self) -> None:
+        """Count the buffered frames and refresh the derived windows and tables."""
+        if self._buffer:
+            cols = np.stack([c for c, _ in self._buffer])  # (F, M, R)
+            prev = np.stack([p for _, p in self._buffer])
+            self._buffer = []
+            valid = np.isfinite(cols)
+            f_idx, m_idx, r_idx = np.nonzero(valid)
+            u = cols[f_idx, m_idx, r_idx]
+            np.add.at(self.prior, (m_idx, r_idx, self.column_bin(u)), 1.0)
+            below = valid[:, :, :-1] & valid[:, :, 1:]
+            vf, vm, vr = np.nonzero(below)
+            if len(vm):
+                a = self.column_bin(cols[vf, vm, vr])
+                bb = self.column_bin(cols[vf, vm, vr + 1])
+                np.add.at(self.vertical, (vm, vr + 1, a, bb), 1.0)
+            pp = prev[f_idx, m_idx, r_idx]
             ok = np.isfinite(pp)
             j = np.rint((u[ok] - pp[ok]) / self.scale).astype(np.int64) + self.range
             inr = (j >= 0) & (j <= 2 * self.range)
             np.add.at(self.temporal, (m_idx[ok][inr], r_idx[ok][inr], j[inr]), 1.0)
-        self.n_frames += 1
-        self._pending += 1
-        if self._pending >= self.refresh_every or self._windows is None:
-            self.refresh()
+        self.refresh()
 
     def refresh(self) -> None:
         """Apply forgetting and recompute the derived windows and tables from the counts.
@@ -673,7 +679,6 @@ class MarkStatistics:
         Done every ``refresh_every`` learned frames (the statistics move slowly; recomputing the
         windows every frame would cost more than the search they guide).
         """
-        self._pending = 0
         self._forget()
         self._windows = None
         self._vertical = None
@@ -701,6 +706,7 @@ class MarkStatistics:
     # -- persistence ------------------------------------------------------------------------
     def to_arrays(self) -> dict[str, np.ndarray]:
         """Named arrays for the knowledge base (float64 counts, plus a small header)."""
+        self.flush()
         meta = np.array(
             [STATISTICS_SCHEMA, self.n_rows, self.width_px, self.bins, self.range, self.n_frames],
             dtype=np.int64,
@@ -809,7 +815,7 @@ class MarkDetector:
         # a detection's lateral uncertainty: its pixel error on the ground, plus the road model's
         # own error, which grows with distance (a curvature change the model cannot follow
         # displaces the road by ~ rate * x^3 / 6); far rows then steer the curvature, not d
-        x_row = g.g0[:, 0] + g.g1[:, 0] * (g.width_px / 2.0)
+        x_row = (g.g0[:, 0] + g.g1[:, 0] * (g.width_px / 2.0)) / (1.0 + g.gc * (g.width_px / 2.0))
         self._sigma_m = np.hypot(
             np.maximum(self.config.sigma_px * g.metres_per_px, 0.005), self.config.model_error_m * (x_row / 10.0) ** 2
         )
@@ -881,8 +887,9 @@ class MarkDetector:
 
     def _ground(self, cand: Candidates) -> tuple[FloatArray, FloatArray]:
         g = self.geometry
-        x = g.g0[:, None, 0] + cand.centre_px * g.g1[:, None, 0]
-        y = g.g0[:, None, 1] + cand.centre_px * g.g1[:, None, 1]
+        den = 1.0 + g.gc[:, None] * cand.centre_px
+        x = (g.g0[:, None, 0] + cand.centre_px * g.g1[:, None, 0]) / den
+        y = (g.g0[:, None, 1] + cand.centre_px * g.g1[:, None, 1]) / den
         return x, y
 
     def _in_view(self, pred: FloatArray, margin: float = 2.0) -> BoolArray:
@@ -914,7 +921,7 @@ class MarkDetector:
         support = np.zeros((H, N_MARKS, g.n_rows))
         hh, rr, cc = np.nonzero(inlier)
         np.maximum.at(support, (hh, label[hh, rr, cc], rr), s[hh, rr, cc])
-        pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile)  # (H, M, R)
+        pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)  # (H, M, R)
         view = self._in_view(pred)
         missing = view & (support == 0) & self._solid[None, :, None]
         score = support.sum(axis=(1, 2)) - 1.0 * missing.sum(axis=(1, 2))
@@ -1104,8 +1111,9 @@ class MarkDetector:
         # fit from the previous frame's road, on the picks
         mi, ri_ = np.nonzero(valid)
         u = centre[mi, ri_]
-        px = g.g0[ri_, 0] + u * g.g1[ri_, 0]
-        py = g.g0[ri_, 1] + u * g.g1[ri_, 1]
+        den = 1.0 + g.gc[ri_] * u
+        px = (g.g0[ri_, 0] + u * g.g1[ri_, 0]) / den
+        py = (g.g0[ri_, 1] + u * g.g1[ri_, 1]) / den
         sig = self._sigma_m[ri_]
         offs_m = self._offsets[mi]
         basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)
@@ -1122,7 +1130,7 @@ class MarkDetector:
         if g.row_basis is not None:
             pred = predict_rows(params, self._offsets, g.g0, g.g1, g.row_basis)
         else:
-            pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile)
+            pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)
         confidence = self._confidence(inl, pred, valid)
         if not self._acceptable(params, inl, confidence):
             return None
@@ -1199,7 +1207,7 @@ class MarkDetector:
         )
         gate = np.broadcast_to(self._gate_m[None, :], pick.shape).ravel()
         inl = (valid.ravel() & (np.abs(f) <= gate)).reshape(pick.shape)
-        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile, self.geometry.gc)
         confidence = self._confidence(inl, pred, valid)
         if not self._acceptable(params, inl, confidence):
             return None
@@ -1243,7 +1251,7 @@ class MarkDetector:
             np.nan_to_num(px).ravel(), np.nan_to_num(py).ravel(), offs.ravel(), sig.ravel(),
             params, self._priors(guided), profile=self.profile, iterations=2, active=inl.ravel(),
         )
-        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile)
+        pred = predict_columns(params, self._offsets, self.geometry.g0, self.geometry.g1, self.profile, self.geometry.gc)
         fr = f.reshape(pick.shape)[inl]
         wr = 1.0 / sig[inl] ** 2
         rms = float(np.sqrt(np.sum(wr * fr * fr) / np.sum(wr))) if len(fr) else 0.0

@@ -126,8 +126,15 @@ def test_hough_finds_the_pose_among_its_label_twins() -> None:
     y = (g0[None, :, 1] + u * g1[None, :, 1])[ok]
     hyp = hough_hypotheses(x, y, np.ones(len(x)), LANE.offsets_m, HoughGrid(), n_peaks=3)
     assert hyp.shape[1] == PROFILE.n_params
-    best = hyp[0]
-    assert abs(best[0] + 0.6) <= 0.15 and abs(best[1] - 0.05) <= 0.03
+    # Points 4-15 m ahead leave a ridge of near-equivalent (d, psi, kappa) cells; the peak lies
+    # on it (the refinement settles it): its marks run close to the true ones, while a label
+    # twin (the same lines called by their neighbour's name) is a lane width away
+    best = predict_columns(hyp[0], LANE.offsets_m, g0, g1)
+    close = np.abs(best - u)[ok] < 8.0
+    assert np.mean(close) > 0.8
+    twin = hyp[0].copy()
+    twin[0] += LANE.spacing_m
+    assert np.nanmedian(np.abs(predict_columns(twin, LANE.offsets_m, g0, g1) - u)[ok]) > 20.0
 
 
 def test_config_errors() -> None:
