@@ -134,8 +134,12 @@ class SystemPc:
                     self.unusable += 1  # wrong size or channels: counted, steering stays neutral
                     sender.send(NEUTRAL_COMMAND, seq)
                     continue
+                t_send = time.perf_counter()
                 sender.send(step.action, seq)
                 t1 = time.perf_counter()
+                self.stage_ms.setdefault("can_send", []).append((t1 - t_send) * 1e3)
+                if frame.recv_time_ns:
+                    self.stage_ms.setdefault("received_to_command", []).append((time.time_ns() - frame.recv_time_ns) / 1e6)
                 episode_start = False
                 last_seq = seq
                 self.actions += 1
