@@ -29,6 +29,7 @@ import argparse
 import gc
 import json
 import math
+import os
 import time
 from typing import Any
 
@@ -171,6 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = parser.parse_args(argv)
     rows = []
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (this machine: 2 cores shared with other work)")
     print("full path per frame [us]: decode JPEG (gray) -> marks -> ACSD -> kNN (k=5, exact KD-tree)")
     hdr = f"{'size':<8} {'situations':>10} {'search':<10} " + " ".join(f"{s + ' p50/p99':>18}" for s in ("decode", "marks", "acsd", "knn", "total"))
     print(hdr)
@@ -179,7 +181,11 @@ def main(argv: list[str] | None = None) -> int:
             r = run(width, height, args.frames, n_sit, "statistics", args.seed)
             rows.append(r)
             cells = " ".join(f"{r[s + '_p50_us']:>8.0f}/{r[s + '_p99_us']:<9.0f}" for s in ("decode", "marks", "acsd", "knn", "total"))
-            print(f"{r['size']:<8} {n_sit:>10} {r['search']:<10} {cells}  (full searches: {r['full_search_frames']}, colour decode_frame p50 {r['colour_decode_frame_p50_us']:.0f} us)", flush=True)
+            print(
+                f"{r['size']:<8} {n_sit:>10} {r['search']:<10} {cells}  (full searches: {r['full_search_frames']}, "
+                f"new situations: {r['situations_created']}, colour decode_frame p50 {r['colour_decode_frame_p50_us']:.0f} us)",
+                flush=True,
+            )
     print("\nthe same at 320x240 / 10,000 situations without the statistical database:")
     for search in ("tracking", "full"):
         r = run(320, 240, max(args.frames // 3, 300), 10_000, search, args.seed)
@@ -198,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"p50 {r['k5_with_tail_p50_us']:.1f} p99 {r['k5_with_tail_p99_us']:.1f}",
                 flush=True,
             )
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
     if args.json:
         print(json.dumps({"path": rows, "knn": knn}))
     return 0
