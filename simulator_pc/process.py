@@ -176,9 +176,8 @@ class SimulatorPc:
                 if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
                     jpeg = self._corrupt(jpeg)
                     self.corrupted += 1
-                t_pub = time.monotonic()
-                video.publish(jpeg, header)
-                telemetry.publish({"seq": seq, **tel.as_dict()})
+                # VEHICLE_STATE for frame N goes out before frame N itself, so the System-PC
+                # knows whether N starts a new episode when N arrives
                 state_tx.send(
                     VehicleState(
                         speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
@@ -186,6 +185,9 @@ class SimulatorPc:
                     )
                 )
                 self._episode_reset_flag = False
+                t_pub = time.monotonic()
+                video.publish(jpeg, header)
+                telemetry.publish({"seq": seq, **tel.as_dict()})
                 if self.runlog is not None:
                     self._log(seq, jpeg, image, tel)
                 if self._lockstep:
@@ -216,9 +218,6 @@ class SimulatorPc:
                 self.laps += self.sim.lap - lap_before
                 if self.sim.done:
                     self._new_episode()
-                    state_tx.send(
-                        VehicleState(speed_mps=self.params.speed_mps, steer_angle_rad=0.0, frame_seq=seq, episode_done=True)
-                    )
                 if time.monotonic() - last_status >= cfg.status_period_s:
                     state_tx.send_status(NodeState.DEGRADED if self.eps.faulted else NodeState.RUNNING, self.eps.stats)
                     last_status = time.monotonic()

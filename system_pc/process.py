@@ -104,15 +104,29 @@ class SystemPc:
         ):
             print(f"system-pc ready video={a.video} can={self.can_config.description}", flush=True)
             episode_start = True
+            reset_seqs: set[int] = set()  # low 16 bits of frames that start a new episode
+            speed_mps: float | None = None  # from VEHICLE_STATE: the distance driven per frame helps perception
+            last_sim_time: float | None = None
+            latest_state_seq: int | None = None
             while not self.stop_requested and (a.max_actions <= 0 or self.actions < a.max_actions):
-                for st in states.poll(0.0):
-                    if st.episode_reset or st.episode_done:
-                        episode_start = True
                 try:
                     frame = source.read(timeout_s=a.frame_timeout_s)
                 except FrameError:
                     self.corrupt += 1
                     continue
+                # VEHICLE_STATE of a frame is sent before the frame; wait briefly if it is late
+                wait = 0.0 if frame is None or (latest_state_seq is not None and latest_state_seq == frame.header.seq & 0xFFFF) else 0.003
+                for st in states.poll(wait):
+                    latest_state_seq = st.frame_seq & 0xFFFF
+                    speed_mps = st.speed_mps
+                    if st.episode_reset:
+                        reset_seqs.add(latest_state_seq)
+                if frame is not None and (frame.header.seq & 0xFFFF) in reset_seqs:
+                    reset_seqs.discard(frame.header.seq & 0xFFFF)
+                    episode_start = True
+                if len(reset_seqs) > 64:
+                    reset_seqs.clear()  # flags of frames that never arrived (dropped)
+
                 now = time.monotonic()
                 if now - last_status >= 0.5:
                     sender.send_status(NodeState.RUNNING)
@@ -129,7 +143,10 @@ class SystemPc:
                     learner.end_episode(None)
                 t0 = time.perf_counter()
                 try:
-                    step = learner.step(frame.image, episode_start=episode_start)
+                    dt = None if last_sim_time is None else frame.header.sim_time_s - last_sim_time
+                    travel = speed_mps * dt if speed_mps is not None and dt is not None and 0.0 < dt < 1.0 else None
+                    last_sim_time = frame.header.sim_time_s
+                    step = learner.step(frame.image, episode_start=episode_start, travel_m=travel)
                 except PerceptionInputError:
                     self.unusable += 1  # wrong size or channels: counted, steering stays neutral
                     sender.send(NEUTRAL_COMMAND, seq)
