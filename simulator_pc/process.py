@@ -27,9 +27,12 @@ import time
 import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from bridge.runlog import RunLog
 
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
@@ -106,7 +109,7 @@ def _percentile(values: list[float], q: float) -> float | None:
 class SimulatorPc:
     """The process's state; `run()` is the frame loop."""
 
-    def __init__(self, config: SimulatorPcConfig, can_config: Any, runlog: Any | None = None) -> None:
+    def __init__(self, config: SimulatorPcConfig, can_config: Any, runlog: RunLog | None = None) -> None:
         from bridge.noise import AnalogLink, NoiseConfig
         from simulator_pc.camera import CameraConfig
         from simulator_pc.eps import Eps
@@ -121,8 +124,8 @@ class SimulatorPc:
         self.sim.reset(np.random.default_rng(config.seed))
         self.link = AnalogLink(NoiseConfig.preset(config.noise), np.random.default_rng(config.seed + 1))
         self._lockstep = config.mode == "lockstep"
-        clock = (lambda: self.sim.sim_time_s + self._episode_time_base) if self._lockstep else time.monotonic
         self._episode_time_base = 0.0
+        clock = (lambda: self.sim.sim_time_s + self._episode_time_base) if self._lockstep else time.monotonic
         self.eps = Eps(self.params.max_steer_rad, self.params.steer_rate_limit_radps, config.watchdog_s, clock=clock)
         self.runlog = runlog
         self.stop_requested = False
@@ -261,6 +264,7 @@ class SimulatorPc:
         from bridge.runlog import Entities
 
         rl = self.runlog
+        assert rl is not None  # called only with a run log
         if not self._map_logged:
             rl.road_map(Entities.ROAD, np.column_stack([self.road.x, self.road.y]), self.road.half_width_m)
             self._map_logged = True

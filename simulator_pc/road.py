@@ -323,7 +323,8 @@ class Road:
             y = y - (y[-1] - y[0]) * frac
             turn = theta[-1] - theta[0]
             theta = theta - (turn - 2 * np.pi * np.sign(turn)) * frac
-        return cls(s, x, y, np.asarray(theta, dtype=np.float64), kappa, closed=closed, **kwargs)
+        s64 = np.asarray(s, dtype=np.float64)
+        return cls(s64, x, y, np.asarray(theta, dtype=np.float64), kappa, closed=closed, **kwargs)
 
     @classmethod
     def from_points(

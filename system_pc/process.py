@@ -21,9 +21,12 @@ import signal
 import time
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from bridge.runlog import RunLog
 
 from bridge.errors import FrameError
 from system_pc.errors import ConfigError, PerceptionInputError
@@ -36,7 +39,7 @@ def _pct(values: list[float], q: float) -> float | None:
 
 
 class SystemPc:
-    def __init__(self, args: argparse.Namespace, can_config: Any, runlog: Any | None) -> None:
+    def __init__(self, args: argparse.Namespace, can_config: Any, runlog: RunLog | None) -> None:
         self.args = args
         self.can_config = can_config
         self.runlog = runlog
@@ -183,6 +186,7 @@ class SystemPc:
         from bridge.runlog import Entities
 
         rl = self.runlog
+        assert rl is not None  # called only with a run log
         rl.set_frame(frame.header.seq, frame.header.sim_time_s)
         if frame.jpeg is not None and rl.jpeg(Entities.CAMERA_NOISY, frame.jpeg) and step.marks_xy is not None:
             rl.marks(Entities.MARKS, step.marks_xy)
