@@ -173,14 +173,23 @@ def _merge_rerun(run_dir: Path) -> str | None:
     return str(out)
 
 
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     s = summary
     print(
-        f"rlsteer loop: {s['actions']} actions in {s['wall_s']} s ({s['actions_per_s']} actions/s), "
-        f"latency frame->command p50/p99 {s['latency_frame_to_command_ms_p50']}/{s['latency_frame_to_command_ms_p99']} ms, "
-        f"drops {s['video_drops']}, corrupt frames {s['video_corrupt_rejected']}, CAN rejects {s['can_rejected_by_eps']}, "
-        f"Smoothness {s['smoothness']}, mean |lateral| {s['mean_abs_lateral_offset_m']} m, laps {s['laps']}, "
-        f"episodes {s['episodes']}"
+        f"rlsteer loop: {s['actions']} actions in {_fmt(s['wall_s'], 1)} s ({_fmt(s['actions_per_s'], 1)} actions/s), "
+        f"latency frame->command p50/p99 {_fmt(s['latency_frame_to_command_ms_p50'])}/{_fmt(s['latency_frame_to_command_ms_p99'])} ms, "
+        f"video drops {_fmt(s['video_drops'])}, corrupt frames {_fmt(s['video_corrupt_rejected'])}, "
+        f"CAN rejects {_fmt(s['can_rejected_by_eps'])}, Smoothness {_fmt(s['smoothness'], 3)}, "
+        f"mean |lateral| {_fmt(s['mean_abs_lateral_offset_m'])} m, laps {_fmt(s['laps'])}, episodes {_fmt(s['episodes'])}, "
+        f"situations {_fmt(s['situations'])}"
     )
     if s.get("rerun"):
         print(f"rerun recording: {s['rerun']}  (view: rerun {s['rerun']})")
