@@ -61,12 +61,14 @@ def loop_factory(tmp_path: Path) -> Iterator[type[Loop]]:
 
 def test_rlsteer_loop_learns_in_lockstep_and_greedy_driving_stays_on_the_road(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    summary = run_loop(LoopConfig(actions=6000, run_dir=run, track="gentle", seed=1))
-    assert summary["actions"] == 6000
+    # 10,000 actions = 6.7 min of driving at 25 fps; measured: 6,000 left the road in 2 of 7
+    # greedy evaluations, 10,000 in none of those tried
+    summary = run_loop(LoopConfig(actions=10_000, run_dir=run, track="gentle", seed=1))
+    assert summary["actions"] == 10_000
     sim, system = summary["processes"]["simulator-pc"], summary["processes"]["system-pc"]
-    assert sim["frames"] >= 6000 and sim["eps"]["accepted"] >= 5990
+    assert sim["frames"] >= 10_000 and sim["eps"]["accepted"] >= 9_990
     assert sim["eps_rejected_total"] == 0 and system["video_corrupt"] == 0
-    assert system["situations"] > 10 and system["q_updates"] > 5000
+    assert system["situations"] > 10 and system["q_updates"] > 9_000
     # one merged recording with both PCs' entities, and rerun's own verifier accepts it
     rrd = Path(summary["rerun"])
     verify(rrd)
