@@ -49,8 +49,10 @@ def _surface(ax: Any, z: np.ndarray, title: str, labels: Sequence[str] | None) -
             xx, yy, zz, cmap="viridis", vmin=lo, vmax=hi if hi > lo else lo + 1e-9,
             linewidth=0.2, edgecolor="k", rstride=1, cstride=1,
         )
-    elif np.isfinite(z).any():
-        ax.plot(xx[0], yy[0], z[0], marker="o")
+    ok = np.isfinite(z)
+    if ok.any():
+        # isolated visible values have no surface patch around them: show every value as a dot
+        ax.scatter(xx[ok], yy[ok], z[ok], s=4, c="k", depthshade=False)
     ax.set_xlabel("action")
     ax.set_ylabel("situation")
     ax.set_zlabel("Q")

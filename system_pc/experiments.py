@@ -10,9 +10,9 @@ error) is recorded beside every action for the figures and the findings, never g
 Experiments (defaults: full budgets; ``--quick`` runs CI-sized ones):
 
 - ``lateral`` — task (a), Figs. 4-6: situations are lateral position classes R1 (left edge) ..
-  R11 (right edge), reward = lateral deviation. The paper calls it converged when from every
-  edge situation the best action leads to the centre. Also: Smoothness rises while major
-  learning happens and falls as the system converges (Fig. 5).
+  R11 (right edge), reward = lateral deviation (`TASKS`, `TASK_REWARD`). The paper calls it
+  converged when from every edge situation the best action leads to the centre. Also:
+  Smoothness rises while major learning happens and falls as the system converges (Fig. 5).
 - ``angle`` — task (b): learn the driving angle; the best action depends on the situation, so
   the maximum Q sits at a different action per state.
 - ``alpha`` — α = 0.1 vs 0.5 on task (b), ~7,000 actions each (Figs. 7-8): 0.1 learns slower
@@ -27,6 +27,11 @@ Experiments (defaults: full budgets; ``--quick`` runs CI-sized ones):
 and <= 50,000 (angle) actions the greedy policy (ε = 0) drives ``--eval-steps`` (2,000) steps
 on its training track and on an unseen built-in track without leaving the road, with mean
 |lateral offset| <= 0.3 m; the pure-pursuit baseline's figures stand beside them.
+
+Training episodes start at a random pose (up to 2 m off the centreline) so the edge situations
+are met, end when the vehicle leaves the road (the learner's lost-road penalty, as in the
+two-PC loop) or after 1,500 actions (a time limit, no penalty). Evaluation drives start at the
+track start with a non-learning learner (ε = 0, no new situations).
 
 Every verdict is computed from numbers by a pure function of this module (`lateral_finding`,
 `angle_finding`, `alpha_finding`, `epsilon_finding`, `situations_finding`,
@@ -228,27 +233,68 @@ def learner_mapping(
 ) -> dict[str, Any]:
     """The `LearnerConfig.from_mapping` table of one learning run of ``task``.
 
-    ``task`` is ``"lateral"`` (situations = lateral position classes, reward = lateral
-    deviation) or ``"angle"`` (situations = driving angle x position, same reward).
+    ``task`` is ``"lateral"`` (situations = lateral position classes) or ``"angle"``
+    (situations = driving angle x lateral position), see `TASKS`; both learn from the
+    lateral-deviation reward the learner generates from the image (`TASK_REWARD`).
     Command-line ``--alpha/--gamma/--epsilon`` override the task's agent defaults; ``agent``
     overrides both (the parameter an experiment varies).
     """
     if task not in ("lateral", "angle"):
         raise ConfigError(f"unknown task {task!r}")
-    agent_table: dict[str, Any] = {}
+    table = _task_table(task, granularity)
+    agent_table: dict[str, Any] = dict(table.get("agent", {}))
     for key in ("alpha", "gamma", "epsilon"):
         value = getattr(settings, key)
         if value is not None:
             agent_table[key] = value
     agent_table.update(agent or {})
-    table: dict[str, Any] = {"agent": agent_table, "seed": settings.seed, "reward": "lateral"}
-    table.update(_task_situations(task, granularity))
+    table["agent"] = agent_table
+    table["seed"] = settings.seed
     return table
 
 
-def _task_situations(task: str, granularity: int | None) -> dict[str, Any]:
-    """Situation settings of a task (filled in against `system_pc.learner.LearnerConfig`)."""
-    raise NotImplementedError("waiting for system_pc.learner")
+#: The reward of both tasks: the paper's lateral deviation from the middle of the road (§4),
+#: linear in |d| and -1 from 1.5 m off the centreline (half a lane) outwards, no driving-angle
+#: term. Measured on lateral (20,000 actions, gentle): the learner's default quadratic shape
+#: over the 3 m half width (r = 0.88 still at 0.74 m) left the greedy policy holding 0.74 m
+#: off the centre; with this shape it held 0.04 m (gentle) / 0.09 m (unseen mixed).
+TASK_REWARD: dict[str, Any] = {"reward": {"exponent": 1.0, "scale_m": 1.5}, "heading_weight": 0.0}
+
+#: Learner settings per task, on top of the `LearnerConfig` defaults (every ACSD field the
+#: task relies on is spelled out: the learner's own default granularity is 7 x 7).
+#:
+#: lateral (task (a)): 11 lateral position classes R1 .. R11 and nothing else. The position is
+#: the road centre's column where the camera sees it on its nearest scan row (3 m ahead of the
+#: camera), i.e. the lateral position of the road as the picture shows it. The fitted offset at
+#: the rear axle alone would not do: with it even a hand-made policy on the true offset cannot
+#: damp the swing and leaves the road (it knows where the vehicle is, not where it goes).
+#: angle (task (b)): the driving angle too — 7 lateral offset x 7 heading classes (the
+#: learner's measured default), so the best command differs from situation to situation.
+TASKS: dict[str, dict[str, Any]] = {
+    "lateral": {
+        "perception": {"acsd": {"lateral_bins": 1, "heading_bins": 1, "curvature_bins": 1,
+                                "position_rows": 1, "position_bins": 11}},
+        **TASK_REWARD,
+    },
+    "angle": {
+        "perception": {"acsd": {"lateral_bins": 7, "lateral_range_m": 3.0, "heading_bins": 7,
+                                "heading_range_rad": 0.1, "curvature_bins": 1,
+                                "position_rows": 0}},
+        **TASK_REWARD,
+    },
+}
+#: The ACSD field a ``granularity`` sets, per task.
+GRANULARITY_FIELD = {"lateral": "position_bins", "angle": "heading_bins"}
+
+
+def _task_table(task: str, granularity: int | None) -> dict[str, Any]:
+    """A deep copy of the task's learner table, ``granularity`` classes for its finest quantity."""
+    table = json.loads(json.dumps(TASKS[task]))
+    if granularity is not None:
+        if granularity < 2:
+            raise ConfigError(f"granularity must be >= 2 classes, got {granularity}")
+        table["perception"]["acsd"][GRANULARITY_FIELD[task]] = int(granularity)
+    return table
 
 
 def make_learner(
@@ -297,6 +343,8 @@ class TrainingRecord:
     wall_s: float
     stage_ms: dict[str, float]
     labels: list[str]
+    order: np.ndarray
+    """Situations in figure order (R1 .. R11, heading classes within; lost road last)."""
     n_actions: int = 11
 
     @property
@@ -314,6 +362,18 @@ class TrainingRecord:
     @property
     def actions_per_s(self) -> float:
         return self.n / self.wall_s if self.wall_s > 0 else float("nan")
+
+    @property
+    def row_order(self) -> np.ndarray:
+        """`order` when it covers the final table, else the identity."""
+        n = self.q.shape[0]
+        if self.order.shape == (n,) and np.array_equal(np.sort(self.order), np.arange(n)):
+            return self.order
+        return np.arange(n)
+
+    def ordered(self, table: np.ndarray) -> np.ndarray:
+        """Rows of a final-shape table in figure order."""
+        return np.asarray(table)[self.row_order]
 
 
 class ClosedLoop:
@@ -386,6 +446,69 @@ class ClosedLoop:
 ProgressFn = Callable[[int], None]
 
 
+def truncate_episode(learner: Learner) -> None:
+    """End an episode on a time limit: forget the pending (s, a) WITHOUT the lost-road penalty.
+
+    `Learner.end_episode` always closes with a terminal reward (the penalty by default), right
+    for leaving the road but wrong for a time limit, where the vehicle was still fine: the
+    value must keep bootstrapping. So the agent drops the pending transition and perception
+    forgets the previous frame (the picture jumps to the new start).
+    """
+    learner.agent.truncate_episode()
+    learner.perception.reset()
+
+
+def situation_labels(learner: Learner) -> list[str]:
+    """Readable, unique labels from the situation prototypes (bin coordinates).
+
+    R1 .. Rn: lateral position, R1 = the paper's left road edge (the vehicle far left of the
+    centreline) — from the fitted offset (``lateral``) or, for the look-ahead position
+    (``position0``), from the centre mark's column: seen far RIGHT in the image = vehicle left.
+    H1 = pointing most to the left, C1 = road bending most to the left, P<i>.<k> = centre mark
+    column on further scan rows. ``lost``: the road was not found.
+    """
+    acsd = learner.config.perception.acsd
+    dims = acsd.dims
+    labels = []
+    for vec in learner.situations.vectors:
+        if "lost" in dims and vec[dims.index("lost")] > 0:
+            labels.append("lost")
+            continue
+        parts = []
+        for d, v in zip(dims, vec, strict=False):
+            b = int(math.floor(v))
+            if d == "lost":
+                continue
+            if d == "lateral":
+                parts.append(f"R{b + 1}")
+            elif d == "position0":
+                parts.append(f"R{acsd.position_bins - b}")
+            elif d == "heading":
+                parts.append(f"H{b + 1}")
+            elif d == "curvature":
+                parts.append(f"C{b + 1}")
+            else:
+                parts.append(f"P{d[len('position'):]}.{b + 1}")
+        labels.append(" ".join(parts))
+    return labels
+
+
+def situation_order(learner: Learner) -> np.ndarray:
+    """Row order for figures: R1 .. Rn (then heading, curvature, ...), the lost road last."""
+    acsd = learner.config.perception.acsd
+    dims = acsd.dims
+    vecs = np.asarray(learner.situations.vectors, dtype=np.float64)
+    if vecs.size == 0:
+        return np.zeros(0, np.int64)
+    keys = []
+    for i, d in enumerate(dims):
+        col = np.floor(vecs[:, i])
+        keys.append(-col if d == "position0" else col)  # position0: R1 = highest bin
+    lost = keys.pop(dims.index("lost")) if "lost" in dims else np.zeros(len(vecs))
+    # np.lexsort: the LAST key is the primary one
+    return np.lexsort([*keys[::-1], lost]).astype(np.int64)
+
+
 def train(
     learner: Learner,
     loop: ClosedLoop,
@@ -400,8 +523,9 @@ def train(
     """Let ``learner`` drive ``n_actions`` actions in ``loop``, learning, and record everything.
 
     An episode ends when the vehicle leaves the road (the simulator resets it; the learner
-    sees ``episode_start`` on the next picture, as in the two-PC loop) or after
-    ``max_episode_actions`` (a time limit: `Learner.end_episode` without a final reward).
+    sees ``episode_start`` on the next picture, as in the two-PC loop, and ends the last
+    transition with its lost-road penalty) or after ``max_episode_actions`` (a time limit,
+    `truncate_episode`: no penalty, no update).
     """
     n = int(n_actions)
     states = np.zeros(n, np.int64)
@@ -454,10 +578,12 @@ def train(
         episode_start = False
         if done or in_episode >= max_episode_actions:
             if done and loop.offroad:
+                # the next picture comes with episode_start: the learner closes the last
+                # transition with its lost-road penalty (a terminal update), as in the loop
                 offroad += 1
             else:
                 truncated += 1
-                learner.end_episode(None)
+                truncate_episode(learner)
             episode_lengths.append(in_episode)
             in_episode = 0
             loop.reset()
@@ -490,7 +616,8 @@ def train(
         truncated_episodes=truncated,
         wall_s=wall,
         stage_ms={k: v / max(n, 1) for k, v in stage.items()},
-        labels=list(learner.situation_labels()),
+        labels=situation_labels(learner),
+        order=situation_order(learner),
         n_actions=int(learner.agent.table.n_actions),
     )
 
@@ -676,6 +803,7 @@ def lateral_finding(
     min_count: int = 3,
     min_visits: int = 20,
     edge_fraction: float = 0.4,
+    labels: Sequence[str] | None = None,
 ) -> Finding:
     """Task (a): from every edge situation the best action leads to the centre (Figs. 4-5).
 
@@ -689,18 +817,20 @@ def lateral_finding(
     mean_d = np.asarray(mean_d_m, dtype=np.float64)
     v = np.asarray(visits)
     edge = (v >= min_visits) & np.isfinite(mean_d) & (np.abs(mean_d) >= edge_fraction * half_width_m)
-    rows = []
+    rows: list[dict[str, Any]] = []
     ok_all = True
-    for s in np.flatnonzero(edge):
+    n_ok = 0
+    for s in (int(i) for i in np.flatnonzero(edge)):
         a = int(best[s])
         u = float(steering_u(a, n_actions)) if a >= 0 else float("nan")
         to_centre = a >= 0 and u * float(mean_d[s]) < 0
         ok_all &= bool(to_centre)
-        rows.append({"situation": int(s), "mean_d_m": float(mean_d[s]), "visits": int(v[s]),
+        n_ok += int(to_centre)
+        name = labels[s] if labels is not None and s < len(labels) else str(s)
+        rows.append({"situation": name, "mean_d_m": float(mean_d[s]), "visits": int(v[s]),
                      "greedy_action": a, "steers_to_centre": bool(to_centre)})
     left = int(np.sum(edge & (mean_d > 0)))
     right = int(np.sum(edge & (mean_d < 0)))
-    n_ok = sum(r["steers_to_centre"] for r in rows)
     return Finding(
         key="edges_steer_to_centre",
         claim="converged: from every edge situation the best action leads to the centre",
@@ -1242,6 +1372,11 @@ class Run:
             "mean_abs_offset_last_20pct_m": float(np.mean(np.abs(tail))) if tail.size else None,
             "offset_estimate_rmse_m": _rmse(r.d_est_m, r.d_true_m, r.road_found),
             "final_smoothness": float(r.smoothness_values[-1]) if r.smoothness_values.size else None,
+            # Fig. 4's point: TDerr(t) hardly shows convergence (RMS per quarter of the run)
+            "tderr_rms_by_quarter": [
+                float(np.sqrt(np.nanmean(q * q))) if np.isfinite(q).any() else None
+                for q in np.array_split(r.tderr, 4)
+            ] if r.n >= 4 else [],
             "stage_ms_mean": r.stage_ms,
             "agent": self.mapping.get("agent", {}),
         }
@@ -1303,9 +1438,10 @@ def _run_figures(settings: Settings, run: Run, prefix: str, title: str) -> list[
     out = settings.out
     r = run.record
     files = []
-    splined = spline_q(r.q, r.counts, settings.smoothness_lam, settings.min_count)
-    labels = r.labels if len(r.labels) == r.q.shape[0] else None
-    files.append(figs.plot_q_space(out / f"{prefix}qspace.png", r.q, splined, r.counts,
+    q, counts = r.ordered(r.q), r.ordered(r.counts)
+    splined = spline_q(q, counts, settings.smoothness_lam, settings.min_count)
+    labels = [r.labels[i] for i in r.row_order] if len(r.labels) == r.q.shape[0] else None
+    files.append(figs.plot_q_space(out / f"{prefix}qspace.png", q, splined, counts,
                                    settings.min_count, title=f"{title}: Q state space after "
                                    f"{r.n} actions", labels=labels))
     ok = np.isfinite(r.tderr)
@@ -1316,7 +1452,7 @@ def _run_figures(settings: Settings, run: Run, prefix: str, title: str) -> list[
     files.append(figs.plot_series(out / f"{prefix}smoothness.png",
                                   {"Smoothness": (r.smoothness_steps, r.smoothness_values)},
                                   title=f"{title}: Smoothness(t) (§6.2)", ylabel="Smoothness"))
-    files.append(figs.plot_counts(out / f"{prefix}counts.png", {title: r.counts},
+    files.append(figs.plot_counts(out / f"{prefix}counts.png", {title: counts},
                                   title="updates per Q-value", min_count=settings.min_count,
                                   labels={title: labels} if labels else None))
     return [str(f) for f in files]
@@ -1345,7 +1481,8 @@ def experiment_task(settings: Settings, task: str) -> Report:
     if task == "lateral":
         report.findings.append(lateral_finding(r.q, r.counts, mean_d, visits, run.half_width_m,
                                                min_count=settings.min_count,
-                                               min_visits=_min_visits(settings)))
+                                               min_visits=_min_visits(settings),
+                                               labels=r.labels))
     else:
         report.findings.append(angle_finding(r.q, r.counts, mean_psi, mean_d, visits,
                                              min_count=settings.min_count,
@@ -1373,7 +1510,7 @@ def _situation_table(run: Run, visits: np.ndarray, mean_d: np.ndarray, mean_psi:
     r = run.record
     best = greedy_actions(r.q, r.counts, min_count)
     rows = []
-    for s in range(r.q.shape[0]):
+    for s in r.row_order:
         rows.append({
             "situation": r.labels[s] if s < len(r.labels) else str(s),
             "visits": int(visits[s]),
@@ -1428,7 +1565,7 @@ def experiment_epsilon(settings: Settings) -> Report:
         report.runs[run.label] = run.summary()
         report.files += _run_figures(settings, run, run.label.replace("=", "") + "_", run.label)
     report.files.append(str(figs.plot_counts(
-        settings.out / "counts_epsilon.png", {r.label: r.record.counts for r in runs},
+        settings.out / "counts_epsilon.png", {r.label: r.record.ordered(r.record.counts) for r in runs},
         title="updates per Q-value: ε = 0.1 vs 1.0 (Fig. 9)", min_count=settings.min_count)))
     return report
 
@@ -1466,7 +1603,7 @@ def experiment_situations(settings: Settings) -> Report:
         {r.label: (r.record.smoothness_steps, r.record.smoothness_values) for r in runs},
         title="Smoothness(t) per granularity", ylabel="Smoothness")))
     report.files.append(str(figs.plot_counts(
-        settings.out / "counts_situations.png", {r.label: r.record.counts for r in runs},
+        settings.out / "counts_situations.png", {r.label: r.record.ordered(r.record.counts) for r in runs},
         title="updates per Q-value per granularity", min_count=settings.min_count)))
     return report
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -43,6 +44,7 @@ from system_pc.experiments import (
     train,
     write_report,
 )
+from system_pc.learner import LearnerConfig
 
 # --------------------------------------------------------------------------------------------
 # Pure helpers, by hand
@@ -280,12 +282,23 @@ class _Step:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
+class _Perception:
+    def __init__(self) -> None:
+        self.resets = 0
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
 class _ConstantDriver:
     """Always the same command; counts the calls the loop makes."""
 
     def __init__(self, action: int) -> None:
         self.action = action
+        self.config = LearnerConfig()
         self.agent = Agent(AgentConfig(), np.random.default_rng(0), n_states=1)
+        self.situations = SimpleNamespace(vectors=np.zeros((0, self.config.perception.acsd.dim)))
+        self.perception = _Perception()
         self.episode_starts = 0
         self.ended: list[float | None] = []
 
@@ -313,7 +326,9 @@ def test_train_counts_offroad_and_truncated_episodes() -> None:
     assert np.max(rec.d_true_m) > 2.0  # the ground truth saw it drift off to the left
     straight: Any = _ConstantDriver(5)
     rec = train(straight, loop, 120, snapshot_every=50, min_count=1, max_episode_actions=50)
-    assert rec.truncated_episodes == 2 and straight.ended == [None, None]  # time limits
+    # time limits: no lost-road penalty (end_episode), just a fresh start for perception
+    assert rec.truncated_episodes == 2 and straight.ended == []
+    assert straight.perception.resets == 2
     assert rec.snapshot_steps.tolist() == [50, 100, 120]
 
 
@@ -383,7 +398,6 @@ _PROMISED = {
 def test_quick_experiment_writes_what_it_promises(
     name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    pytest.importorskip("system_pc.learner")
     rc = main([name, "--quick", "--out", str(tmp_path), "--json", "--seed", "1"])
     out = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(out[-1])  # --json: the summary is the last stdout line
