@@ -52,7 +52,7 @@ def _surface(ax: Any, z: np.ndarray, title: str, labels: Sequence[str] | None) -
     ok = np.isfinite(z)
     if ok.any():
         # isolated visible values have no surface patch around them: show every value as a dot
-        ax.scatter(xx[ok], yy[ok], z[ok], s=4, c="k", depthshade=False)
+        ax.scatter(xx[ok], yy[ok], z[ok], s=4 if n_states <= 20 else 1, c="k", depthshade=False)
     ax.set_xlabel("action")
     ax.set_ylabel("situation")
     ax.set_zlabel("Q")

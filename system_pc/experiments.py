@@ -145,12 +145,25 @@ def _probability(text: str) -> float:
     return value
 
 
+DESCRIPTIONS = {
+    "lateral": "task (a), Figs. 4-6: lateral position classes; edges steer to the centre",
+    "angle": "task (b): driving angle x position; the best action depends on the situation",
+    "alpha": "alpha 0.1 vs 0.5, Figs. 7-8: 0.1 learns slower but more stable",
+    "epsilon": "epsilon 0.1 vs 1.0, Fig. 9: little exploration leaves actions untried",
+    "situations": "granularity of the situations vs learning time",
+    "chain": "Fig. 2 / eq. 8: delayed reward (options: rlsteer experiment chain --help)",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="rlsteer experiment",
         description="Run one of the paper's experiments in-process (simulator + analog noise + "
         "JPEG + learner, no links) and write figures and a summary stating whether the "
         "paper's finding was reproduced.",
+        epilog="experiments:\n" + "\n".join(f"  {k:<11} {v}" for k, v in DESCRIPTIONS.items())
+        + "\n\nexit status: 0 reproduced (and targets met), 1 not, 2 bad arguments or errors",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("name", choices=EXPERIMENTS, help="which experiment")
     p.add_argument("--actions", type=_positive_int, help="actions per learning run (default: "
@@ -883,6 +896,10 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(spearmanr(a, b).statistic)
 
 
+#: Distance ahead [m] at which `angle_finding` judges where a situation's vehicle is heading.
+RESTORING_LOOKAHEAD_M = 10.0
+
+
 def angle_finding(
     q: np.ndarray,
     counts: np.ndarray,
@@ -893,39 +910,44 @@ def angle_finding(
     min_count: int = 3,
     min_visits: int = 20,
     min_distinct: int = 3,
-    max_rho: float = -0.3,
+    min_rho: float = 0.3,
+    lookahead_m: float = RESTORING_LOOKAHEAD_M,
 ) -> Finding:
     """Task (b): the best action depends on the situation (max Q at a different action per state).
 
     Over situations visited >= ``min_visits`` times: the greedy actions take at least
-    ``min_distinct`` different values, and they steer against the heading error (Spearman
-    correlation of the greedy steering request u with the situation's mean heading error
-    <= ``max_rho``: pointing left -> steer right).
+    ``min_distinct`` different values, and they are no arbitrary pattern but steer back: the
+    Spearman correlation of the greedy steering request u with the restoring direction
+    ``-(psi + d / lookahead_m)`` (where the vehicle would be ``lookahead_m`` ahead, negated) is
+    >= ``min_rho``. The correlations with heading and offset alone are reported beside it.
     """
     n_actions = np.asarray(q).shape[1] if np.ndim(q) == 2 else 11
     best = greedy_actions(q, counts, min_count)
     v = np.asarray(visits)
-    use = (v >= min_visits) & (best >= 0) & np.isfinite(mean_psi_rad)
+    psi_all = np.asarray(mean_psi_rad, dtype=np.float64)
+    d_all = np.asarray(mean_d_m, dtype=np.float64)
+    use = (v >= min_visits) & (best >= 0) & np.isfinite(psi_all) & np.isfinite(d_all)
     a = best[use]
     u = steering_u(a, n_actions)
-    psi = np.asarray(mean_psi_rad, dtype=np.float64)[use]
-    d = np.asarray(mean_d_m, dtype=np.float64)[use]
+    psi, d = psi_all[use], d_all[use]
+    restoring = -(psi + d / lookahead_m)
     distinct = int(np.unique(a).size)
-    rho_psi = _spearman(u, psi)
-    rho_d = _spearman(u, d)
-    reproduced = bool(distinct >= min_distinct and math.isfinite(rho_psi) and rho_psi <= max_rho)
+    rho = _spearman(u, restoring)
+    reproduced = bool(distinct >= min_distinct and math.isfinite(rho) and rho >= min_rho)
     return Finding(
         key="best_action_depends_on_situation",
         claim="the best action depends on the situation: the maximum Q sits at a different "
         "action per state",
         criterion=f">= {min_distinct} distinct greedy actions over situations with >= "
-        f"{min_visits} visits, and Spearman(u_greedy, mean heading error) <= {max_rho}",
+        f"{min_visits} visits, and Spearman(u_greedy, -(heading error + offset / "
+        f"{lookahead_m:g} m)) >= {min_rho}",
         reproduced=reproduced,
         numbers={"situations_used": int(use.sum()), "distinct_greedy_actions": distinct,
                  "greedy_action_histogram": np.bincount(a, minlength=n_actions).tolist()
                  if a.size else [0] * n_actions,
-                 "spearman_u_vs_heading_error": rho_psi,
-                 "spearman_u_vs_lateral_offset": rho_d},
+                 "spearman_u_vs_restoring_direction": rho,
+                 "spearman_u_vs_heading_error": _spearman(u, psi),
+                 "spearman_u_vs_lateral_offset": _spearman(u, d)},
     )
 
 
@@ -1116,21 +1138,29 @@ def exploration_time(
     *,
     min_count: int,
     coverage: float = 0.9,
-    min_row_updates: int = 1,
+    weighted: bool = True,
 ) -> int | None:
-    """First step at which ``coverage`` of the final table's values (rows with >= ``min_row_
-    updates`` updates at the end) were updated >= ``min_count`` times; None if never."""
+    """First step at which ``coverage`` of the Q-values were updated >= ``min_count`` times.
+
+    ``weighted``: each situation's share of explored values counts with its share of all
+    updates at the end of the run — how much of the driving the agent has explored, so that a
+    situation met a handful of times (the lost road, a far edge) cannot hold the measure back
+    alone. Unweighted: the plain fraction of the final table's values. None if never reached.
+    """
     if not count_snapshots:
         return None
-    final = count_snapshots[-1]
-    rows = np.flatnonzero(final.sum(axis=1) >= max(min_row_updates, 1))
-    if rows.size == 0:
+    final = np.asarray(count_snapshots[-1])
+    if final.size == 0 or final.sum() == 0:
         return None
-    total = rows.size * final.shape[1]
+    n_rows, n_actions = final.shape
+    w = final.sum(axis=1).astype(np.float64) if weighted else np.ones(n_rows)
+    w /= w.sum()
     for step, c in zip(steps, count_snapshots, strict=True):
-        have = rows[rows < c.shape[0]]
-        covered = int(np.sum(c[have] >= min_count))
-        if covered >= coverage * total:
+        c = np.asarray(c)
+        explored = np.zeros(n_rows)
+        rows = min(c.shape[0], n_rows)
+        explored[:rows] = np.mean(c[:rows] >= min_count, axis=1)
+        if float(w @ explored) >= coverage - 1e-12:
             return int(step)
     return None
 
@@ -1378,7 +1408,10 @@ class Run:
                 for q in np.array_split(r.tderr, 4)
             ] if r.n >= 4 else [],
             "stage_ms_mean": r.stage_ms,
-            "agent": self.mapping.get("agent", {}),
+            "agent": self.learner.config.agent.to_mapping(),
+            "situation_granularity": dict(self.learner.config.perception.acsd.__dict__),
+            "reward": dict(self.learner.config.reward.__dict__)
+            | {"heading_weight": self.learner.config.heading_weight},
         }
 
 
@@ -1586,8 +1619,8 @@ def experiment_situations(settings: Settings) -> Report:
                                       min_count=settings.min_count, coverage=0.9))
         settle.append(policy_settle_time(r.snapshot_steps, r.q_snapshots, r.count_snapshots,
                                          settings.min_count))
-    measure = (f"exploration time (actions until 90 % of the Q-values were updated >= "
-               f"{settings.min_count} times)")
+    measure = (f"exploration time (actions until 90 % of the Q-values, weighted by how often "
+               f"their situation was met, were updated >= {settings.min_count} times)")
     report.findings.append(situations_finding(n_sit, times, settings.actions, measure=measure))
     for run, t, st in zip(runs, times, settle, strict=True):
         report.runs[run.label] = run.summary() | {"exploration_time_actions": t,

@@ -138,6 +138,12 @@ def test_angle_finding_by_hand() -> None:
     assert f.reproduced
     assert f.numbers["distinct_greedy_actions"] == 5
     assert f.numbers["spearman_u_vs_heading_error"] == pytest.approx(-1.0)
+    assert f.numbers["spearman_u_vs_restoring_direction"] == pytest.approx(1.0)
+    # pointing straight but at different offsets: steering back depends on the offset
+    offsets = np.array([2.0, 1.0, 0.0, -1.0, -2.0])  # left ... right of the centreline
+    q, counts = _lateral_table([9, 7, 5, 3, 1])  # left of it -> steer right
+    f = angle_finding(q, counts, np.zeros(5), offsets, visits)
+    assert f.reproduced and f.numbers["spearman_u_vs_restoring_direction"] == pytest.approx(1.0)
     # the same action everywhere: the best action does not depend on the situation
     q, counts = _lateral_table([5, 5, 5, 5, 5])
     assert not angle_finding(q, counts, psi, d, visits).reproduced
@@ -210,9 +216,15 @@ def test_rare_fraction_and_epsilon_finding_by_hand() -> None:
 def test_exploration_time_and_situations_finding_by_hand() -> None:
     steps = np.array([10, 20, 30])
     snaps = [np.array([[0, 0], [0, 0]]), np.array([[3, 3], [3, 0]]), np.array([[5, 5], [5, 5]])]
-    assert exploration_time(steps, snaps, min_count=3, coverage=0.75) == 20
-    assert exploration_time(steps, snaps, min_count=3, coverage=1.0) == 30
-    assert exploration_time(steps, snaps, min_count=6, coverage=1.0) is None
+    kw: dict[str, Any] = {"min_count": 3, "weighted": False}
+    assert exploration_time(steps, snaps, coverage=0.75, **kw) == 20
+    assert exploration_time(steps, snaps, coverage=1.0, **kw) == 30
+    assert exploration_time(steps, snaps, min_count=6, coverage=1.0, weighted=False) is None
+    # weighted by the final updates per situation: a rarely met situation weighs little
+    snaps = [np.array([[0, 0], [0, 0]]), np.array([[40, 40], [0, 0]]), np.array([[90, 90], [1, 9]])]
+    assert exploration_time(steps, snaps, min_count=3, coverage=0.9) == 20  # 180 of 190
+    assert exploration_time(steps, snaps, min_count=3, coverage=0.9, weighted=False) is None
+    assert exploration_time(steps, snaps, min_count=3, coverage=0.99) is None  # 185/190
     measure = "exploration time"
     assert situations_finding([5, 11, 21], [100, 400, 900], 1000, measure=measure).reproduced
     assert situations_finding([21, 5, 11], [900, 100, 400], 1000, measure=measure).reproduced
