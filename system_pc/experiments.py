@@ -231,6 +231,8 @@ def validate(settings: Settings) -> None:
     resolve_track(settings.eval_track)
     vehicle_preset(settings.vehicle)
     NoiseConfig.preset(settings.noise)
+    if settings.out.exists() and not settings.out.is_dir():
+        raise ConfigError(f"--out {settings.out} exists and is not a folder")
 
 
 # --------------------------------------------------------------------------------------------
@@ -1529,8 +1531,6 @@ def experiment_task(settings: Settings, task: str) -> Report:
                                                             settings.min_count)
     report.files += _run_figures(settings, run, "", task)
     report.files.append(_drive_figure(settings, learned, baseline, run.half_width_m))
-    if settings.quick:
-        report.notes.append("--quick: CI-sized budgets; the verdicts are not meant to hold.")
     return report
 
 
@@ -1560,10 +1560,11 @@ def experiment_alpha(settings: Settings) -> Report:
 
     report = Report("alpha", settings)
     runs = []
-    for i, alpha in enumerate((0.1, 0.5)):
+    for alpha in (0.1, 0.5):
         label = f"alpha={alpha:g}"
+        # same seed for both: the same starts, noise and exploration draws, only alpha differs
         runs.append(learning_run(settings, label, learner_mapping(settings, "angle",
-                                 agent={"alpha": alpha}), seed_offset=0 * i))
+                                 agent={"alpha": alpha})))
     curves = [RunCurves(r.label, r.record.snapshot_steps, r.record.q_snapshots,
                         r.record.count_snapshots, r.record.smoothness_values) for r in runs]
     report.findings.append(alpha_finding(curves[0], curves[1], min_count=settings.min_count))
@@ -1682,6 +1683,9 @@ def run_experiment(settings: Settings) -> Report:
         report = experiment_situations(settings)
     else:  # pragma: no cover - argparse restricts the names
         raise ConfigError(f"unknown experiment {settings.name!r}")
+    if settings.quick:
+        report.notes.append("--quick: CI-sized budgets that exercise the code; the verdicts "
+                            "are not expected to hold at this size.")
     write_report(report)
     return report
 

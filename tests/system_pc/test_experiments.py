@@ -355,6 +355,19 @@ def test_drives_stop_when_leaving_the_road_and_baseline_keeps_to_it() -> None:
     assert b.mean_abs_offset_m < 0.3 and b.passed
 
 
+def test_a_learning_run_is_reproducible_from_its_seed() -> None:
+    settings = Settings(name="lateral", actions=150, seed=4)
+
+    def once() -> ex.TrainingRecord:
+        return ex.learning_run(settings, "lateral", ex.learner_mapping(settings, "lateral")).record
+
+    a, b = once(), once()
+    assert np.array_equal(a.actions, b.actions) and np.array_equal(a.states, b.states)
+    assert np.array_equal(a.d_true_m, b.d_true_m)
+    assert np.array_equal(a.q, b.q, equal_nan=True)
+    assert len(set(a.actions.tolist())) > 1  # it did explore
+
+
 def test_picture_is_noisy_and_jpeg_decoded() -> None:
     loop = ClosedLoop("gentle", "compact", "svideo", 3)
     loop.reset()
@@ -378,6 +391,11 @@ def test_cli_errors_are_one_line_and_exit_2(capsys: pytest.CaptureFixture[str], 
     assert main(["lateral", "--quick", "--noise", "nope", "--out", str(tmp_path)]) == 2
     assert "unknown noise preset" in capsys.readouterr().err
     assert main(["lateral", "--track", "gentle", "--eval-track", "gentle"]) == 2
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    assert main(["lateral", "--quick", "--out", str(a_file)]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    a_file.unlink()
     assert main(["lateral", "--help"]) == 0
     assert not list(tmp_path.iterdir())  # nothing written on bad input
 
