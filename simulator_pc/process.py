@@ -167,6 +167,10 @@ class SimulatorPc:
         ):
             state_tx.send_status(NodeState.RUNNING, self.eps.stats)
             print(f"simulator-pc ready video=zenoh:{cfg.zenoh_listen} can={self.can_config.description}", flush=True)
+            if self._lockstep:
+                # lockstep starts with the System-PC listening: no frames wasted on nobody
+                while not self.stop_requested and not video.wait_for_subscriber(0.2):
+                    pass
             period = 1.0 / cfg.fps
             next_tick = time.monotonic()
             last_status = time.monotonic()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import threading
 import time
 import tomllib
 from pathlib import Path
@@ -32,6 +33,52 @@ from bridge.errors import FrameError
 from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
+
+
+class BackgroundCheckpointer:
+    """Checkpoints every N actions without stalling the steering loop.
+
+    The snapshot is taken on the control thread (a consistent copy, a few ms), the atomic SQLite
+    write (tens to hundreds of ms) runs on one worker thread; a checkpoint that comes due while
+    the previous write is still running is deferred, never queued up. A stall of the control
+    loop would trip the EPS watchdog (100 ms).
+    """
+
+    def __init__(self, path: Path, snapshot_fn: Any, every_actions: int) -> None:
+        from system_pc.knowledge import Checkpointer
+
+        self.snapshot_fn = snapshot_fn
+        self.every_actions = max(1, int(every_actions))
+        self._pending: Any = None
+        self._writer = Checkpointer(path, lambda: self._pending, every_actions=self.every_actions)
+        self._thread: threading.Thread | None = None
+        self._since = 0
+        self.error: BaseException | None = None
+        self.saves = 0
+
+    def _write(self) -> None:
+        try:
+            self._writer.checkpoint()
+            self.saves += 1
+        except BaseException as exc:  # reported at close; the previous checkpoint stays intact
+            self.error = exc
+
+    def step(self) -> None:
+        self._since += 1
+        if self._since < self.every_actions or (self._thread is not None and self._thread.is_alive()):
+            return
+        self._since = 0
+        self._pending = self.snapshot_fn()
+        self._thread = threading.Thread(target=self._write, name="checkpoint", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._thread.join()
+        self._pending = self.snapshot_fn()
+        self._write()
+        if self.error is not None:
+            raise self.error
 
 
 def _pct(values: list[float], q: float) -> float | None:
@@ -59,7 +106,7 @@ class SystemPc:
         self.stop_requested = True
 
     def _open_learner(self) -> tuple[Any, Any]:
-        from system_pc.knowledge import Checkpointer, load_knowledge
+        from system_pc.knowledge import load_knowledge
         from system_pc.learner import Learner, LearnerConfig
 
         a = self.args
@@ -85,7 +132,7 @@ class SystemPc:
         self.resumed_situations = snapshot.n_states if snapshot is not None else 0
         checkpointer = None
         if path is not None and not a.no_learn:
-            checkpointer = Checkpointer(path, learner.snapshot, every_actions=a.checkpoint_every)
+            checkpointer = BackgroundCheckpointer(path, learner.snapshot, every_actions=a.checkpoint_every)
         return learner, checkpointer
 
     def run(self) -> dict[str, Any]:
@@ -118,7 +165,7 @@ class SystemPc:
                     self.corrupt += 1
                     continue
                 # VEHICLE_STATE of a frame is sent before the frame; wait briefly if it is late
-                wait = 0.0 if frame is None or (latest_state_seq is not None and latest_state_seq == frame.header.seq & 0xFFFF) else 0.003
+                wait = 0.0 if frame is None or (latest_state_seq is not None and latest_state_seq == frame.header.seq & 0xFFFF) else 0.01
                 for st in states.poll(wait):
                     latest_state_seq = st.frame_seq & 0xFFFF
                     speed_mps = st.speed_mps
@@ -178,7 +225,7 @@ class SystemPc:
             sender.send_status(NodeState.STOPPING)
             stats = source.stats
         if checkpointer is not None:
-            checkpointer.checkpoint()
+            checkpointer.close()  # waits for a save in flight, then saves the final state
         wall = time.monotonic() - t_start
         return self.summary(learner, wall, stats)
 

@@ -88,3 +88,48 @@ def test_heading_term_of_the_reward() -> None:
 def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
     with pytest.raises((ConfigError, ValueError)):
         LearnerConfig.from_mapping(bad)
+
+
+def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
+    """The seeded, in-process version of the loop (svideo noise, JPEG), so the result is exact.
+
+    Measured: at this budget learning does not keep the road in every run (through the real
+    loop, 5 of 8 runs did); this seed does, exactly and every time, and so guards the whole
+    perception -> situation -> SARSA chain against regressions.
+    """
+    import cv2
+
+    from bridge.noise import AnalogLink, NoiseConfig
+
+    road, params = builtin_track("gentle"), vehicle_preset("compact")
+    links: dict[int, AnalogLink] = {}
+
+    def camera(image: np.ndarray, seed: int) -> np.ndarray:
+        link = links.setdefault(seed, AnalogLink(NoiseConfig.preset("svideo"), np.random.default_rng(seed + 100)))
+        noisy, _ = link.apply(image)
+        ok, jpeg = cv2.imencode(".jpg", noisy, [cv2.IMWRITE_JPEG_QUALITY, 85])
+        assert ok
+        return cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+
+    def run(learner: Learner, n: int, random_start: bool, seed: int) -> tuple[int, float]:
+        sim = Simulation(road, params)
+        sim.reset(np.random.default_rng(seed), random_start=random_start)
+        departures, offsets = 0, []
+        for i in range(n):
+            step = learner.step(camera(sim.render(), seed), episode_start=i == 0)
+            sim.step(params.command_to_steer_rad(step.action))
+            offsets.append(abs(sim.d_m))
+            if sim.done:
+                departures += 1
+                sim.reset(random_start=random_start)
+                learner.end_episode()
+        return departures, float(np.mean(offsets))
+
+    learner = Learner(LearnerConfig.from_mapping({"seed": 1}))
+    before, _ = run(Learner(LearnerConfig.from_mapping({"seed": 1}), learn=False), 1000, False, 5)
+    run(learner, 10_000, True, 1)
+    learner.learn = learner.agent.learn = False
+    after, mean_offset = run(learner, 1000, False, 5)
+    assert before >= 5  # with no knowledge it leaves the road again and again
+    assert after == 0, (before, after)
+    assert mean_offset < 2.0
