@@ -819,11 +819,12 @@ def lateral_finding(
     min_visits: int = 20,
     edge_fraction: float = 0.4,
     labels: Sequence[str] | None = None,
+    eligible: np.ndarray | None = None,
 ) -> Finding:
     """Task (a): from every edge situation the best action leads to the centre (Figs. 4-5).
 
-    Edge situations: visited >= ``min_visits`` times, mean |d| >= ``edge_fraction`` of the half
-    width. "Leads to the centre": the greedy command steers towards the centreline, i.e. right
+    Edge situations: position classes (``eligible``, default all; the lost-road situation is
+    none) visited >= ``min_visits`` times, mean |d| >= ``edge_fraction`` of the half width. "Leads to the centre": the greedy command steers towards the centreline, i.e. right
     (u < 0) when the vehicle is left of it (d > 0) and left when it is right. Reproduced when
     there is at least one edge situation on each side and all of them steer to the centre.
     """
@@ -831,7 +832,8 @@ def lateral_finding(
     best = greedy_actions(q, counts, min_count)
     mean_d = np.asarray(mean_d_m, dtype=np.float64)
     v = np.asarray(visits)
-    edge = (v >= min_visits) & np.isfinite(mean_d) & (np.abs(mean_d) >= edge_fraction * half_width_m)
+    ok = np.ones(v.shape, bool) if eligible is None else np.asarray(eligible, bool)
+    edge = ok & (v >= min_visits) & np.isfinite(mean_d) & (np.abs(mean_d) >= edge_fraction * half_width_m)
     rows: list[dict[str, Any]] = []
     ok_all = True
     n_ok = 0
@@ -914,10 +916,12 @@ def angle_finding(
     min_distinct: int = 3,
     min_rho: float = 0.3,
     lookahead_m: float = RESTORING_LOOKAHEAD_M,
+    eligible: np.ndarray | None = None,
 ) -> Finding:
     """Task (b): the best action depends on the situation (max Q at a different action per state).
 
-    Over situations visited >= ``min_visits`` times: the greedy actions take at least
+    Over situations (``eligible``, default all; the lost road is none) visited >= ``min_visits``
+    times: the greedy actions take at least
     ``min_distinct`` different values, and they are no arbitrary pattern but steer back: the
     Spearman correlation of the greedy steering request u with the restoring direction
     ``-(psi + d / lookahead_m)`` (where the vehicle would be ``lookahead_m`` ahead, negated) is
@@ -928,7 +932,8 @@ def angle_finding(
     v = np.asarray(visits)
     psi_all = np.asarray(mean_psi_rad, dtype=np.float64)
     d_all = np.asarray(mean_d_m, dtype=np.float64)
-    use = (v >= min_visits) & (best >= 0) & np.isfinite(psi_all) & np.isfinite(d_all)
+    ok = np.ones(v.shape, bool) if eligible is None else np.asarray(eligible, bool)
+    use = ok & (v >= min_visits) & (best >= 0) & np.isfinite(psi_all) & np.isfinite(d_all)
     a = best[use]
     u = steering_u(a, n_actions)
     psi, d = psi_all[use], d_all[use]
@@ -1513,15 +1518,20 @@ def experiment_task(settings: Settings, task: str) -> Report:
     run = learning_run(settings, task, learner_mapping(settings, task))
     visits, mean_d, mean_psi = run.truth()
     r = run.record
+    found = np.array([label != "lost" for label in r.labels], bool)
+    eligible = found if found.shape == visits.shape else None
     if task == "lateral":
         report.findings.append(lateral_finding(r.q, r.counts, mean_d, visits, run.half_width_m,
                                                min_count=settings.min_count,
                                                min_visits=_min_visits(settings),
-                                               labels=r.labels))
+                                               labels=r.labels, eligible=eligible))
     else:
+        # judged on the situations met in >= 0.5 % of the actions: the ones whose values had
+        # time to converge (rarely met ones still carry their first, noisy estimates)
         report.findings.append(angle_finding(r.q, r.counts, mean_psi, mean_d, visits,
                                              min_count=settings.min_count,
-                                             min_visits=_min_visits(settings)))
+                                             min_visits=max(3, settings.actions // 200),
+                                             eligible=eligible))
     report.findings.append(smoothness_rise_fall_finding(r.smoothness_steps, r.smoothness_values))
     learned, baseline = evaluate(settings, run)
     report.findings.append(target_finding(task, r.n, learned, baseline,

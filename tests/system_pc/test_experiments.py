@@ -104,6 +104,10 @@ def test_lateral_finding_not_reproduced_when_one_edge_steers_outwards() -> None:
     # straight ahead from an edge does not lead to the centre either
     q, counts = _lateral_table([9, 7, 5, 3, 5])
     assert not lateral_finding(q, counts, mean_d, visits, 3.0).reproduced
+    # ... unless that situation is no position class (the lost road): then it is not judged
+    f = lateral_finding(q, counts, mean_d, visits, 3.0,
+                        eligible=np.array([True, True, True, True, False]))
+    assert f.reproduced and f.numbers["edge_situations"] == 3
 
 
 def test_lateral_finding_needs_both_edges_visited() -> None:
