@@ -54,8 +54,9 @@ class LearnerConfig:
     heading_weight: float = 1.0
     """Weight of the driving-angle term of the reward (task (b)): the reward drops by
     ``heading_weight * min(|heading| / heading_scale_rad, 1)^2``; 0 = the paper's pure lateral
-    reward. Measured: with 1.0 the loop leaves the road ~7x less often while learning and stays
-    on it after 6,000 actions, where the lateral reward alone does not yet."""
+    reward. Measured in-process (svideo, 6,000 actions, two seeds): with 1.0 the vehicle left the
+    road ~7x less often while learning and the greedy policy kept it in both runs, where the
+    lateral reward alone did not."""
     heading_scale_rad: float = 0.1
     k_neighbours: int = 5
     """Neighbours returned by the kNN search (logged; used for value sharing when agent.k_share > 1)."""

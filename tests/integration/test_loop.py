@@ -61,8 +61,7 @@ def loop_factory(tmp_path: Path) -> Iterator[type[Loop]]:
 
 def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_path: Path) -> None:
     run = tmp_path / "run"
-    # 10,000 actions = 6.7 min of driving at 25 fps; measured: 6,000 left the road in 2 of 7
-    # greedy evaluations, 10,000 in none of those tried
+    # 10,000 actions = 6.7 min of driving at 25 fps through the three processes
     summary = run_loop(LoopConfig(actions=10_000, run_dir=run, track="gentle", seed=1))
     assert summary["actions"] == 10_000
     sim, system = summary["processes"]["simulator-pc"], summary["processes"]["system-pc"]

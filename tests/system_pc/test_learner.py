@@ -94,7 +94,7 @@ def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
     """The seeded, in-process version of the loop (svideo noise, JPEG), so the result is exact.
 
     Measured: at this budget learning does not keep the road in every run (through the real
-    loop, 5 of 8 runs did); this seed does, exactly and every time, and so guards the whole
+    loop, 2 of 5 runs of 10,000 actions did); this seed does, exactly and every time, and so guards the whole
     perception -> situation -> SARSA chain against regressions.
     """
     import cv2
