@@ -197,6 +197,11 @@ class Learner:
         self.agent.end_episode(self.config.reward.lost_penalty if final_reward is None else final_reward)
         self.perception.reset()
 
+    def truncate_episode(self) -> None:
+        """A time limit ended the episode: drop the pending transition without any penalty."""
+        self.agent.truncate_episode()
+        self.perception.reset()
+
     def step(self, image: NDArray[Any], *, episode_start: bool = False, travel_m: float | None = None) -> LearnerStep:
         """One image in, one of the 11 steering commands out (and learning on the way)."""
         t0 = time.perf_counter()
@@ -260,5 +265,5 @@ class Learner:
         dims = self.config.perception.acsd.dims
         labels = []
         for vec in self.situations.vectors:
-            labels.append(", ".join(f"{d}={v:.0f}" for d, v in zip(dims, vec, strict=False)))
+            labels.append(", ".join(f"{d}={v:g}" for d, v in zip(dims, vec, strict=False)))
         return labels

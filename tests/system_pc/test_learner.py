@@ -133,3 +133,14 @@ def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
     assert before >= 5  # with no knowledge it leaves the road again and again
     assert after == 0, (before, after)
     assert mean_offset < 2.0
+
+
+def test_truncation_drops_the_pending_transition_without_penalty() -> None:
+    learner = Learner(LearnerConfig.from_mapping({"seed": 3}))
+    _drive(learner, 20)
+    q_before = learner.agent.table.q.copy()
+    learner.truncate_episode()
+    assert learner.agent.pending is None
+    np.testing.assert_array_equal(learner.agent.table.q, q_before)  # no terminal update, no penalty
+    labels = learner.situation_labels()
+    assert len(labels) == len(learner.situations) and len(set(labels)) == len(labels)
