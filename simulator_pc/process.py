@@ -23,6 +23,8 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import sys
+import threading
 import time
 import tomllib
 from dataclasses import dataclass, fields
@@ -139,6 +141,9 @@ class SimulatorPc:
         self.abs_offsets: list[float] = []
         self._episode_reset_flag = True
         self._map_logged = False
+        self._eps_lock = threading.Lock()
+        self._stop_event = threading.Event()
+        self._published: tuple[int, float] = (-1, 0.0)
         self._last_command_wall: float | None = None
         self._faulted_seen = False
         self.watchdog_events: list[dict[str, Any]] = []
@@ -172,6 +177,12 @@ class SimulatorPc:
                 while not self.stop_requested and not video.wait_for_subscriber(0.2):
                     pass
             period = 1.0 / cfg.fps
+            can_thread = None
+            if not self._lockstep:
+                # Like a real EPS, the watchdog runs on its own, whatever the video path does
+                # (a zenoh publish may stall while a dead peer's link times out).
+                can_thread = threading.Thread(target=self._can_loop, args=(receiver,), name="can-eps", daemon=True)
+                can_thread.start()
             next_tick = time.monotonic()
             last_status = time.monotonic()
             while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
@@ -185,10 +196,12 @@ class SimulatorPc:
                     self.corrupted += 1
                 # VEHICLE_STATE for frame N goes out before frame N itself, so the System-PC
                 # knows whether N starts a new episode when N arrives
+                with self._eps_lock:
+                    eps_fault = self.eps.faulted
                 state_tx.send(
                     VehicleState(
                         speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
-                        episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=self.eps.faulted,
+                        episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=eps_fault,
                     )
                 )
                 self._episode_reset_flag = False
@@ -205,32 +218,53 @@ class SimulatorPc:
                         self.lockstep_timeouts += 1
                     self._watch_fault()
                 else:
+                    # the CAN thread feeds the EPS and its watchdog; this loop only keeps the rate
+                    with self._eps_lock:
+                        self._published = (seq, t_pub)
                     next_tick += period
-                    while True:
-                        remaining = next_tick - time.monotonic()
-                        before = self.eps.last_frame_seq
-                        if receiver.poll(max(0.0, min(remaining, 0.005))):
-                            self._last_command_wall = time.monotonic()
-                        if self.eps.last_frame_seq == seq and before != seq:
-                            self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
-                        self._watch_fault()
-                        if remaining <= 0:
-                            break
+                    remaining = next_tick - time.monotonic()
+                    if remaining > 0:
+                        self._stop_event.wait(remaining)
                     if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
                         next_tick = time.monotonic()
                 lap_before = self.sim.lap
-                self.sim.step(self.eps.target_steer_rad())
+                with self._eps_lock:
+                    target = self.eps.target_steer_rad()
+                self.sim.step(target)
                 self.frames += 1
                 self.abs_offsets.append(abs(self.sim.d_m))
                 self.laps += self.sim.lap - lap_before
                 if self.sim.done:
                     self._new_episode()
                 if time.monotonic() - last_status >= cfg.status_period_s:
-                    state_tx.send_status(NodeState.DEGRADED if self.eps.faulted else NodeState.RUNNING, self.eps.stats)
+                    with self._eps_lock:
+                        faulted, stats = self.eps.faulted, self.eps.stats
+                    state_tx.send_status(NodeState.DEGRADED if faulted else NodeState.RUNNING, stats)
                     last_status = time.monotonic()
+            self._stop_event.set()
+            if can_thread is not None:
+                can_thread.join(timeout=2.0)
             state_tx.send_status(NodeState.STOPPING, self.eps.stats)
         wall = time.monotonic() - t_start
         return self.summary(wall)
+
+    def _can_loop(self, receiver: Any) -> None:
+        """Real-time mode: poll STEERING_CMD every few ms, feed the EPS, watch its watchdog."""
+        while not self._stop_event.is_set() and not self.stop_requested:
+            try:
+                with self._eps_lock:
+                    before = self.eps.last_frame_seq
+                    accepted = receiver.poll(0.0)
+                    if accepted:
+                        self._last_command_wall = time.monotonic()
+                    seq, t_pub = self._published
+                    if self.eps.last_frame_seq == seq and before != seq:
+                        self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                    self._watch_fault()
+            except Exception as exc:  # a lost bus: reported, the watchdog then steers neutral
+                print(f"simulator-pc can error: {exc}", file=sys.stderr, flush=True)
+                self._stop_event.wait(0.1)
+            self._stop_event.wait(0.002)
 
     def _watch_fault(self) -> None:
         """Report watchdog trips and recoveries as they happen (stdout line + summary)."""
@@ -260,7 +294,8 @@ class SimulatorPc:
         self.offroad_events += int(self.sim.offroad)
         self._episode_time_base += self.sim.sim_time_s
         self.sim.reset(self.rng)
-        self.eps.reset()
+        with self._eps_lock:
+            self.eps.reset()
         self.episodes += 1
         self._episode_reset_flag = True
 
@@ -277,12 +312,14 @@ class SimulatorPc:
         rl.vehicle_pose(Entities.VEHICLE, tel.x_m, tel.y_m, tel.yaw_rad)
         rl.scalar(Entities.LATERAL_ERROR, tel.lateral_offset_m)
         rl.scalar(Entities.STEER, tel.steer_rad)
-        rejected = self.eps.stats.rejected_total
+        with self._eps_lock:
+            stats, faulted = self.eps.stats, self.eps.faulted
+        rejected = stats.rejected_total
         if rejected != self._rejects_logged:
-            rl.text(Entities.CAN_LOG, f"EPS rejected {rejected - self._rejects_logged} CAN frame(s): {self.eps.stats.as_dict()}", "WARN")
+            rl.text(Entities.CAN_LOG, f"EPS rejected {rejected - self._rejects_logged} CAN frame(s): {stats.as_dict()}", "WARN")
             self._rejects_logged = rejected
-        if self.eps.faulted != self._fault_logged:
-            self._fault_logged = self.eps.faulted
+        if faulted != self._fault_logged:
+            self._fault_logged = faulted
             rl.text(Entities.FAULTS, "EPS watchdog tripped: neutral steering" if self._fault_logged else "EPS recovered", "WARN")
 
     def summary(self, wall_s: float) -> dict[str, Any]:
