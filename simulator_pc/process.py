@@ -209,7 +209,7 @@ class SimulatorPc:
                 video.publish(jpeg, header)
                 telemetry.publish({"seq": seq, **tel.as_dict()})
                 if self.runlog is not None:
-                    self._log(seq, jpeg, image, tel)
+                    self._log(seq, jpeg, tel)
                 if self._lockstep:
                     if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
                         self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
@@ -299,7 +299,7 @@ class SimulatorPc:
         self.episodes += 1
         self._episode_reset_flag = True
 
-    def _log(self, seq: int, jpeg: bytes, image: np.ndarray, tel: Any) -> None:
+    def _log(self, seq: int, jpeg: bytes, tel: Any) -> None:
         from bridge.runlog import Entities
 
         rl = self.runlog

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bridge.can_bus import free_port
 from system_pc.launcher import LaunchError, ManagedProcess
 
 
@@ -50,12 +51,6 @@ def _bin(name: str) -> list[str]:
         return [found]
     module = {"converter-box": "bridge.converter_box", "simulator-pc": "simulator_pc.cli", "system-pc": "system_pc.cli"}[name]
     return [sys.executable, "-m", module]
-
-
-def free_port() -> int:
-    from bridge.can_bus import free_port as _free
-
-    return _free()
 
 
 def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str) -> dict[str, list[str]]:
