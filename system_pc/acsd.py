@@ -22,6 +22,7 @@ bin), snapped to bin centres unless ``quantise`` is off; `situation_key` numbers
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -131,6 +132,17 @@ class AcsdConfig:
         return cls(**dict(data))
 
 
+@functools.lru_cache(maxsize=64)
+def position_row_indices(n_rows: int, position_rows: int) -> tuple[int, ...]:
+    """The scan rows whose centre-mark column is a position coordinate: ``position_rows`` rows
+    spread evenly from the nearest to the farthest of ``n_rows`` (repeated when there are fewer
+    rows than coordinates). Cached: it depends only on the sizes, and the situation vector is
+    built for every frame."""
+    idx = np.unique(np.linspace(0, n_rows - 1, position_rows).round().astype(int))
+    idx = np.pad(idx, (0, position_rows - len(idx)), mode="edge")
+    return tuple(int(i) for i in idx)
+
+
 def _bin(value: float, bins: int, lo: float, hi: float) -> int:
     """Bin index of value over [lo, hi] (clamped), bin 0 at lo."""
     if bins <= 1:
@@ -200,11 +212,9 @@ class Acsd:
         if cfg.position_bins > 1 and cfg.position_rows > 0:
             comp = self.completed if self.completed is not None else self.positions
             centre = comp[1] if comp.shape[0] > 1 else comp[0]
-            R = len(centre)
-            idx = np.unique(np.linspace(0, R - 1, cfg.position_rows).round().astype(int))
-            idx = np.pad(idx, (0, cfg.position_rows - len(idx)), mode="edge")
-            for i in idx:
-                value = float(centre[i]) if np.isfinite(centre[i]) else 0.0
+            for i in position_row_indices(len(centre), cfg.position_rows):
+                c = float(centre[i])
+                value = c if math.isfinite(c) else 0.0
                 out.append((value, cfg.position_bins, -1.0, 1.0))
         return out
 

@@ -28,7 +28,7 @@ from system_pc.acsd import AcsdConfig
 from system_pc.agent import Agent, AgentConfig
 from system_pc.errors import ConfigError, KnowledgeError
 from system_pc.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
-from system_pc.perception import Perception, PerceptionConfig, match_state
+from system_pc.perception import Perception, PerceptionConfig
 from system_pc.reward import LateralRewardConfig, lateral_reward
 from system_pc.situations import SituationConfig, SituationDatabase
 from system_pc.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
@@ -210,7 +210,8 @@ class Learner:
         res = self.perception.process(image, travel_m)
         acsd = res.acsd
         t1 = time.perf_counter()
-        match = match_state(acsd, self.situations, self.config.perception.acsd, k=self.config.k_neighbours, grow=self.learn or len(self.situations) == 0)
+        vector = acsd.situation_vector(self.config.perception.acsd)
+        match = self.situations.match(vector, self.config.k_neighbours, grow=self.learn or len(self.situations) == 0)
         t2 = time.perf_counter()
         reward = self.reward(acsd) if self.agent.pending is not None else None
         neighbours = match.neighbours if self.config.agent.k_share > 1 else None
@@ -238,7 +239,7 @@ class Learner:
             heading_est_rad=float(acsd.heading_error_rad),
             created_situation=bool(match.created),
             neighbours=match.neighbours,
-            acsd=acsd.situation_vector(self.config.perception.acsd),
+            acsd=vector,
             marks_xy=marks_xy,
             timings_ms=timings,
         )

@@ -581,7 +581,7 @@ class MarkStatistics:
         self.refresh_every = 8
         self._buffer: list[tuple[FloatArray, FloatArray]] = []
         self._windows: tuple[FloatArray, FloatArray, BoolArray, FloatArray] | None = None
-        self._vertical: tuple[FloatArray, BoolArray] | None = None
+        self._vertical: tuple[FloatArray, FloatArray] | None = None
 
     # -- lookups ----------------------------------------------------------------------------
     def column_bin(self, u: FloatArray) -> IntArray:
@@ -610,21 +610,30 @@ class MarkStatistics:
             self._windows = (lo.astype(np.float64), hi.astype(np.float64), ready, prob)
         return self._windows
 
-    def _vertical_tables(self) -> tuple[FloatArray, BoolArray]:
+    def _vertical_tables(self) -> tuple[FloatArray, FloatArray]:
+        """Row totals of the vertical table (M, R, B) and of the prior (M, R).
+
+        Only these sums are cached (renewed with the windows); the ratios themselves are formed
+        for the few (mark, row, bin) cells a frame asks about, not for the whole B x B table.
+        """
         if self._vertical is None:
-            B = self.bins
-            n_cond = self.vertical.sum(axis=-1)
-            p_cond = (self.vertical + 1.0) / (n_cond[..., None] + B)
-            p_prior = (self.prior + 1.0) / (self.prior.sum(axis=-1, keepdims=True) + B)
-            self._vertical = (p_cond / p_prior[:, :, None, :], n_cond >= self.min_count)
+            self._vertical = (self.vertical.sum(axis=-1), self.prior.sum(axis=-1))
         return self._vertical
 
     def vertical_ratio(self, mark: IntArray, row: IntArray, below_u: FloatArray, u: FloatArray) -> tuple[FloatArray, BoolArray]:
-        """P(x_r | x_{r-1}) / P(x_r) for picks on consecutive rows, and whether it is trusted."""
-        ratio, trusted = self._vertical_tables()
+        """P(x_r | x_{r-1}) / P(x_r) for picks on consecutive rows, and whether it is trusted.
+
+        Both probabilities with the +1 Laplace smoothing of the tables: the ratio is
+        ``((v + 1) / (n_cond + B)) / ((p + 1) / (n_prior + B))`` for the cell's counts.
+        """
+        n_cond, n_prior = self._vertical_tables()
+        B = self.bins
         a = self.column_bin(below_u)
         b = self.column_bin(u)
-        return ratio[mark, row, a, b], trusted[mark, row, a]
+        nc = n_cond[mark, row, a]
+        p_cond = (self.vertical[mark, row, a, b] + 1.0) / (nc + B)
+        p_prior = (self.prior[mark, row, b] + 1.0) / (n_prior[mark, row] + B)
+        return p_cond / p_prior, nc >= self.min_count
 
     def prior_probability(self, u: FloatArray) -> FloatArray:
         """P(x_r = bin(u) | mark) for columns u of shape (..., M, R); (..., M, R)."""
