@@ -39,6 +39,9 @@ _SS = 2  # supersampling factor: polygons are filled at 2x and area-averaged (an
 # pixel (a quarter of a native one) before filling.
 _ERODE_PX = 0.5 / _SS
 _NEAR_M = 0.3  # near clipping plane [m]
+# Longest station step along a dash [m]: its chord error on the tightest built-in radius (20 m)
+# is 0.5^2 / (8 * 20) = 1.6 mm, a tenth of a supersampled pixel even 2 m ahead.
+_DASH_STEP_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -137,6 +140,32 @@ class MarkTruth:
         return np.all(np.isfinite(self.edges), axis=2)
 
 
+@dataclass(frozen=True)
+class _Layout:
+    """Index arrays of one frame's rings, flattened into one vertex array (see `Camera._layout`)."""
+
+    station: NDArray[np.intp]
+    """Per vertex: index of its station."""
+    d_m: FloatArray
+    """Per vertex: lateral offset [m]."""
+    prv: NDArray[np.intp]
+    """Per vertex: previous vertex on the same side (itself at the side's start)."""
+    nxt: NDArray[np.intp]
+    """Per vertex: next vertex on the same side (itself at the side's end)."""
+    partner: NDArray[np.intp]
+    """Per vertex: the vertex across the strip."""
+    ring_next: NDArray[np.intp]
+    """Per vertex: next vertex around its ring (cyclic)."""
+    ends: NDArray[np.intp]
+    """The end vertices of every side."""
+    end_sign: FloatArray
+    """+1 at a side's start, -1 at its end: direction of the end's inward move along the side."""
+    starts: NDArray[np.intp]
+    """First vertex of every ring, then the total vertex count."""
+    dash_frac: FloatArray
+    """Stations of a dash as fractions of its length."""
+
+
 class Camera:
     """Renders the road as seen from a vehicle pose."""
 
@@ -158,20 +187,48 @@ class Camera:
             self._colors = {k: luma(getattr(pal, k)) for k in ("sky", "grass", "asphalt", "mark")}
         else:
             self._colors = {k: getattr(pal, k) for k in ("sky", "grass", "asphalt", "mark")}
-        self._index_cache: dict[int, tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]] = {}
+        self._layouts: dict[tuple[Any, ...], _Layout] = {}
         self._horizon_row = int(np.clip(math.ceil(c.horizon_v_px), 0, c.height_px))
         # Only the ground (rows from the horizon down) is filled at 2x and downsampled; the sky
-        # above is constant and copied from a template.
+        # above is a constant fill. Grey frames are filled with their luma, colour frames with
+        # class codes mapped to colours after averaging (see `_compose`).
         self._ground_v0 = self._horizon_row * _SS
-        ss_shape = ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS) + c.shape[2:]
+        if c.color == "gray":
+            self._luts: list[NDArray[np.uint8]] | None = None
+            codes = {k: self._colors[k][0] for k in ("grass", "asphalt", "mark")}
+            self._sky_value: Any = self._colors["sky"][0]
+            self._grass_value: Any = codes["grass"]
+        else:
+            codes = {"grass": 0, "asphalt": 4, "mark": 20}
+            self._luts = self._colour_tables()
+            # colour rows are copied from templates: a broadcast 3-value fill is far slower
+            self._sky_value = np.empty((self._horizon_row, c.width_px, 3), dtype=np.uint8)
+            self._sky_value[:] = self._colors["sky"]
+            self._grass_value = np.empty((c.height_px - self._horizon_row, c.width_px, 3), dtype=np.uint8)
+            self._grass_value[:] = self._colors["grass"]
+        self._code_asphalt = codes["asphalt"]
+        self._code_mark = codes["mark"]
+        self._ground = np.full(
+            ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS), codes["grass"], dtype=np.uint8
+        )
+        # projection onto the supersampled ground image in fixed point, shifted onto OpenCV's
+        # fill convention: (u, v) = (X/Z, Y/Z) * scale + offset
+        k = _SS * _SCALE
+        self._proj_scale = np.array([self._f * k, self._f * k])
+        self._proj_offset = np.array(
+            [(c.cx_px * _SS - 0.5) * _SCALE, (c.cy_px * _SS - 0.5 - self._ground_v0) * _SCALE]
+        )
 
-        def colour(key: str) -> Any:
-            return self._colors[key] if c.channels == 3 else self._colors[key][0]
-
-        self._ground = np.empty(ss_shape, dtype=np.uint8)
-        self._ground[:] = colour("grass")
-        self._sky = np.empty(c.shape, dtype=np.uint8)
-        self._sky[:] = colour("sky")
+    def _colour_tables(self) -> list[NDArray[np.uint8]]:
+        """Per BGR channel: averaged class code (n_asphalt + 5 n_mark of 4 samples) -> colour."""
+        tables = np.zeros((3, 256), dtype=np.uint8)
+        g, a, m = (np.array(self._colors[k], dtype=np.int64) for k in ("grass", "asphalt", "mark"))
+        for nm in range(5):
+            for na in range(5 - nm):
+                ng = 4 - na - nm
+                # the same rounding as area-averaging four uint8 samples: (sum + 2) // 4
+                tables[:, na + 5 * nm] = (ng * g + na * a + nm * m + 2) // 4
+        return [np.ascontiguousarray(t) for t in tables]
 
     # -- geometry ---------------------------------------------------------------------------
     def camera_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[float, float, float]:
@@ -214,155 +271,182 @@ class Camera:
         return fwd, left
 
     # -- polygons ---------------------------------------------------------------------------
-    def _polygons(
-        self, xc: FloatArray, yc: FloatArray, zc: FloatArray
-    ) -> list[NDArray[np.int32] | None]:
-        """Clip K rings of M vertices against the near plane, project, convert to fixed point.
+    def _layout(self, n: int, k: int, m: int, d_pairs: tuple[tuple[float, float], ...]) -> _Layout:
+        """Vertex layout of one frame's rings (cached: it changes only with the window size).
 
-        Sutherland-Hodgman against the plane Z = near, vectorised over all edges of all rings:
-        edge i emits vertex i if it is in front of the plane, then the crossing point if the
-        edge crosses it. Returns one polygon per ring for cv2.fillPoly, None for a vanished ring.
+        Rings 0..2 are the asphalt and the two edge lines over the n window stations; rings
+        3.. are the k dashes over m stations each. A ring runs along its d_a side forward and
+        back along its d_b side.
+        """
+        key = (n, k, m, d_pairs)
+        cached = self._layouts.get(key)
+        if cached is not None:
+            return cached
+        si, dd, prv, nxt, partner, ring_nxt, ends, esign, starts = [], [], [], [], [], [], [], [], []
+        v0 = 0
+        for r in range(3 + k):
+            length, first, (da, db) = (n, 0, d_pairs[r]) if r < 3 else (m, n + (r - 3) * m, d_pairs[3])
+            j = np.arange(length)
+            si.append(np.concatenate([first + j, first + j[::-1]]))
+            dd.append(np.repeat([da, db], length))
+            i = np.arange(2 * length)
+            side_start = np.where(i < length, 0, length)
+            prv.append(v0 + np.maximum(i - 1, side_start))
+            nxt.append(v0 + np.minimum(i + 1, side_start + length - 1))
+            partner.append(v0 + 2 * length - 1 - i)
+            ring_nxt.append(v0 + (i + 1) % (2 * length))
+            ends.append(v0 + np.array([0, length - 1, length, 2 * length - 1]))
+            esign.append(np.array([1.0, -1.0, 1.0, -1.0]))
+            starts.append(v0)
+            v0 += 2 * length
+        cat = np.concatenate
+        layout = _Layout(
+            station=cat(si), d_m=cat(dd).astype(np.float64), prv=cat(prv), nxt=cat(nxt),
+            partner=cat(partner), ring_next=cat(ring_nxt), ends=cat(ends), end_sign=cat(esign),
+            starts=np.array(starts + [v0]), dash_frac=np.linspace(0.0, 1.0, m),
+        )
+        if len(self._layouts) > 64:
+            self._layouts.clear()
+        self._layouts[key] = layout
+        return layout
+
+    def _polygons(self, lay: _Layout, x: FloatArray, y: FloatArray, z: FloatArray) -> list[NDArray[np.int32] | None]:
+        """Erode, clip against the near plane, project and convert the rings to fixed point.
+
+        Erosion moves every vertex ``_ERODE_PX`` pixels inwards in the image along its side's
+        image-space normal (oriented towards the other side); the end vertices of a side also
+        move along its tangent, so dashes shrink at their ends too. Moving (X, Y) by
+        (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
+
+        Clipping is Sutherland-Hodgman against the plane Z = near, exact in 3-D (straight edges
+        stay straight), vectorised over all edges of all rings: edge i emits vertex i if it is in
+        front of the plane, then the crossing point if the edge crosses it. Returns one polygon
+        per ring for cv2.fillPoly, None for a vanished ring.
         """
         c = self.config
-        inside = zc >= _NEAR_M
-        if inside.all():
-            keep = None
-        else:
-            def nxt(a: NDArray[Any]) -> NDArray[Any]:
-                return np.concatenate([a[:, 1:], a[:, :1]], axis=1)
-
-            cross = inside != nxt(inside)
-            nz = nxt(zc)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.where(cross, (_NEAR_M - zc) / (nz - zc), 0.0)
-            k = len(xc)
-            xc = np.stack([xc, xc + t * (nxt(xc) - xc)], axis=2).reshape(k, -1)
-            yc = np.stack([yc, yc + t * (nxt(yc) - yc)], axis=2).reshape(k, -1)
-            zc = np.stack([zc, np.full(zc.shape, _NEAR_M)], axis=2).reshape(k, -1)
-            keep = np.stack([inside, cross], axis=2).reshape(k, -1)
-            zc = np.where(keep, zc, 1.0)
+        zn = np.maximum(z, _NEAR_M)
+        uv = np.stack([x / zn, y / zn])  # normalised image coordinates (pixels / f), (2, V)
+        t = uv[:, lay.nxt] - uv[:, lay.prv]
+        t /= np.maximum(np.sqrt(t[0] * t[0] + t[1] * t[1]), 1e-12)
+        w = uv[:, lay.partner] - uv
+        inward = np.sign(t[0] * w[1] - t[1] * w[0])
+        du = -t[1] * inward
+        dv = t[0] * inward
+        du[lay.ends] += lay.end_sign * t[0, lay.ends]
+        dv[lay.ends] += lay.end_sign * t[1, lay.ends]
+        kz = (_ERODE_PX / self._f) * z
+        p = np.stack([x + du * kz, y + dv * kz, z], axis=1)  # (V, 3) camera coordinates
+        inside = z >= _NEAR_M
+        bounds = lay.starts
+        if not inside.all():
+            pn = p[lay.ring_next]
+            cross = inside != inside[lay.ring_next]
+            dz = pn[:, 2] - z
+            dz[~cross] = 1.0
+            tc = (_NEAR_M - z) / dz
+            crossing = p + tc[:, None] * (pn - p)
+            crossing[:, 2] = _NEAR_M
+            keep = np.stack([inside, cross], axis=1).ravel()
+            p = np.stack([p, crossing], axis=1).reshape(-1, 3)[keep]
+            counts = np.add.reduceat(keep, 2 * bounds[:-1])
+            bounds = np.concatenate([[0], np.cumsum(counts)])
         lim = 8 * _SS * max(c.width_px, c.height_px)
-        # supersampled continuous coordinates, shifted onto OpenCV's fill convention
-        u = np.clip((c.cx_px + self._f * xc / zc) * _SS - 0.5, -lim, lim)
-        v = np.clip((c.cy_px + self._f * yc / zc) * _SS - 0.5 - self._ground_v0, -lim, lim)
-        pts = np.rint(np.stack([u, v], axis=2) * _SCALE).astype(np.int32)
-        if keep is None:
-            return list(pts)
-        out: list[NDArray[np.int32] | None] = []
-        for ring, kept in zip(pts, keep, strict=True):
-            out.append(ring[kept] if np.count_nonzero(kept) >= 3 else None)
-        return out
-
-    def _rings(
-        self, road: Road, s: FloatArray, d_pairs: FloatArray, pose: tuple[float, float, float]
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Camera coordinates of strips: s has shape (K, N) or (N,), d_pairs (K, 2) = (d_a, d_b).
-
-        Ring k runs along d_a forward and back along d_b: shape (K, 2N).
-        """
-        s2 = np.broadcast_to(s, (len(d_pairs), np.shape(s)[-1]))
-        sw = road.wrap_s(s2)
-        cx = np.interp(sw, road.s, road.x)
-        cy = np.interp(sw, road.s, road.y)
-        th = np.interp(sw, road.s, road.theta)
-        sn, cs = np.sin(th), np.cos(th)
-        ring_c_x = np.concatenate([cx, cx[:, ::-1]], axis=1)
-        ring_c_y = np.concatenate([cy, cy[:, ::-1]], axis=1)
-        ring_sn = np.concatenate([sn, sn[:, ::-1]], axis=1)
-        ring_cs = np.concatenate([cs, cs[:, ::-1]], axis=1)
-        n = s2.shape[1]
-        d = np.repeat(d_pairs, n, axis=1)
-        xc, yc, zc = self.world_to_camera(ring_c_x - d * ring_sn, ring_c_y + d * ring_cs, pose)
-        return self._erode(xc, yc, zc, n)
-
-    def _ring_indices(self, n: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-        """Per ring vertex: previous and next vertex on its own side, and its partner across."""
-        cached = self._index_cache.get(n)
-        if cached is None:
-            i = np.arange(2 * n)
-            side_start = np.where(i < n, 0, n)
-            side_end = side_start + n - 1
-            cached = (np.maximum(i - 1, side_start), np.minimum(i + 1, side_end), 2 * n - 1 - i)
-            self._index_cache[n] = cached
-        return cached
-
-    def _erode(self, xc: FloatArray, yc: FloatArray, zc: FloatArray, n: int) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Move every ring vertex ``_ERODE_PX`` pixels inwards in the image, along the normal.
-
-        Each ring is side A (n vertices) then side B reversed. The image-space normal of a side
-        is taken from its projected tangent and oriented towards the other side; the end vertices
-        of a side also move along its tangent, so dashes shrink at their ends too. Moving (X, Y)
-        by (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
-        """
-        prv, nxt, partner = self._ring_indices(n)
-        z = np.maximum(zc, _NEAR_M)
-        u, v = xc / z, yc / z  # normalised image coordinates (pixels / f)
-        tu, tv = u[:, nxt] - u[:, prv], v[:, nxt] - v[:, prv]
-        norm = np.maximum(np.hypot(tu, tv), 1e-12)
-        tu /= norm
-        tv /= norm
-        inward = np.sign(-tv * (u[:, partner] - u) + tu * (v[:, partner] - v))
-        du, dv = -tv * inward, tu * inward
-        ends = (0, n - 1, n, 2 * n - 1)
-        for idx, sign in zip(ends, (1.0, -1.0, 1.0, -1.0), strict=True):
-            du[:, idx] += sign * tu[:, idx]
-            dv[:, idx] += sign * tv[:, idx]
-        k = _ERODE_PX / self._f
-        return xc + du * (k * zc), yc + dv * (k * zc), zc
+        # supersampled continuous coordinates, shifted onto OpenCV's fill convention, fixed point
+        uv_px = p[:, :2] / p[:, 2:3]
+        uv_px *= self._proj_scale
+        uv_px += self._proj_offset
+        np.clip(uv_px, -lim * _SCALE, lim * _SCALE, out=uv_px)
+        pts = np.rint(uv_px).astype(np.int32)
+        b = bounds.tolist()
+        return [pts[b[r] : b[r + 1]] if b[r + 1] - b[r] >= 3 else None for r in range(len(b) - 1)]
 
     # -- rendering --------------------------------------------------------------------------
     def render(
         self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None
     ) -> NDArray[np.uint8]:
-        """The camera image for a vehicle pose (rear axle at x, y heading yaw).
+        """The camera image for a vehicle pose (rear axle at x, y heading yaw): a new array.
 
         ``s_hint`` is the station of the camera's foot point when the caller already knows it.
         """
-        pose = self.camera_pose(x_m, y_m, yaw_rad)
+        c = self.config
+        px, py, yaw = self.camera_pose(x_m, y_m, yaw_rad)
         if s_hint is None:
-            s_hint = float(road.to_frenet(pose[0], pose[1])[0])
+            s_hint = float(road.to_frenet(px, py)[0])
         s = s_hint + self._offsets
         if not road.closed:
             s = s[(s >= 0.0) & (s <= road.length_m)]
-        img = self._ground.copy()
+        out = np.empty(c.shape, dtype=np.uint8)
+        hr = self._horizon_row
+        out[:hr] = self._sky_value
         if len(s) < 2:
-            return self._compose(img)
+            out[hr:] = self._grass_value
+            return out
+        n = len(s)
+        s_lo, s_hi = float(s[0]), float(s[-1])
+        spec = road.mark_spec
+        period, dash = spec.period_m, spec.dash_m
+        # dashes [a, b) = [j * period, j * period + dash) cut to the window
+        dashes = []
+        j = math.floor(s_lo / period)
+        while j * period < s_hi:
+            a, b = max(j * period, s_lo), min(j * period + dash, s_hi)
+            if b > a:
+                dashes.append((a, b))
+            j += 1
+        k = len(dashes)
         h = road.half_width_m
         left, centre, right = road.marks
-        spec = road.mark_spec
-        first = math.floor(s[0] / spec.period_m) * spec.period_m
-        starts = np.arange(first, s[-1], spec.period_m)
-        a = np.maximum(starts, s[0])
-        b = np.minimum(starts + spec.dash_m, s[-1])
-        a, b = a[b > a], b[b > a]
-        # every ring gets the same number of stations, so strips and dashes go in one batch
-        n = len(s)
-        frac = np.linspace(0.0, 1.0, n)
-        grid = np.vstack([np.broadcast_to(s, (3, n)), a[:, None] + (b - a)[:, None] * frac[None, :]])
-        pairs = np.vstack(
-            [
-                [[h, -h], [left.left_edge_d_m, left.right_edge_d_m], [right.left_edge_d_m, right.right_edge_d_m]],
-                np.tile([centre.left_edge_d_m, centre.right_edge_d_m], (len(a), 1)),
-            ]
+        pairs = (
+            (h, -h), (left.left_edge_d_m, left.right_edge_d_m),
+            (right.left_edge_d_m, right.right_edge_d_m), (centre.left_edge_d_m, centre.right_edge_d_m),
         )
-        polys = self._polygons(*self._rings(road, grid, pairs, pose))
-        dash_polys: list[NDArray[np.int32] | None] = []
-        col = self._colors
+        # a dash is sampled every _DASH_STEP_M at most: straight to far below a pixel on curves
+        m = min(max(2, math.ceil(dash / _DASH_STEP_M) + 1), 64)
+        lay = self._layout(n, k, m, pairs)
+        if k:
+            ab = np.array(dashes)
+            s = np.concatenate([s, (ab[:, :1] + (ab[:, 1:] - ab[:, :1]) * lay.dash_frac).ravel()])
+        # Centreline at every station, in the camera's ground frame: forward/left of the centre
+        # point and of the unit left normal; any point at offset d is (f0 + d nf, l0 + d nl).
+        sw = np.mod(s, road.length_m) if road.closed else s
+        th = np.interp(sw, road.s, road.theta)
+        dx = np.interp(sw, road.s, road.x) - px
+        dy = np.interp(sw, road.s, road.y) - py
+        cyaw, syaw = math.cos(yaw), math.sin(yaw)
+        phi = yaw - th
+        st = lay.station
+        d = lay.d_m
+        fwd = (dx * cyaw + dy * syaw)[st] + d * np.sin(phi)[st]
+        lft = (dy * cyaw - dx * syaw)[st] + d * np.cos(phi)[st]
+        h_cam = c.height_m
+        polys = self._polygons(lay, -lft, h_cam * self._cp - fwd * self._sp, fwd * self._cp + h_cam * self._sp)
+        ground = self._ground.copy()
         if polys[0] is not None:
-            cv2.fillPoly(img, [polys[0]], col["asphalt"], lineType=cv2.LINE_8, shift=_SHIFT)
-        marks = [p for p in polys[1:] + dash_polys if p is not None]
+            cv2.fillPoly(ground, [polys[0]], self._code_asphalt, lineType=cv2.LINE_8, shift=_SHIFT)
+        marks = [p for p in polys[1:] if p is not None]
         if marks:
-            cv2.fillPoly(img, marks, col["mark"], lineType=cv2.LINE_8, shift=_SHIFT)
-        return self._compose(img)
-
-    def _compose(self, ground: NDArray[np.uint8]) -> NDArray[np.uint8]:
-        """Sky template on top, the area-averaged ground below the horizon row."""
-        c = self.config
-        out = self._sky.copy()
-        hr = self._horizon_row
-        if hr < c.height_px:
-            out[hr:] = cv2.resize(ground, (c.width_px, c.height_px - hr), interpolation=cv2.INTER_AREA)
+            cv2.fillPoly(ground, marks, self._code_mark, lineType=cv2.LINE_8, shift=_SHIFT)
+        self._compose(ground, out)
         return out
+
+    def _compose(self, ground: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
+        """Area-average the supersampled ground into the rows below the horizon of ``out``.
+
+        Grey frames are filled with their luma and averaged straight into place. Colour frames
+        are filled with class codes (grass 0, asphalt 4, mark 20): the average of a 2x2 block is
+        then n_asphalt + 5 n_mark, which a table maps to exactly the colour that averaging the
+        colours would give, for a third of the work.
+        """
+        c = self.config
+        hr = self._horizon_row
+        if hr >= c.height_px:
+            return
+        size = (c.width_px, c.height_px - hr)
+        if self._luts is None:
+            cv2.resize(ground, size, dst=out[hr:], interpolation=cv2.INTER_AREA)
+            return
+        q = cv2.resize(ground, size, interpolation=cv2.INTER_AREA)
+        cv2.merge([cv2.LUT(q, lut) for lut in self._luts], dst=out[hr:])
 
     def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:
         """Where each mark's edges appear on the centre line of every image row."""
