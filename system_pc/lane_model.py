@@ -478,6 +478,17 @@ def hough_hypotheses(
 # Lean single-hypothesis versions for the tracking path (a few hundred microseconds a frame)
 
 
+_LIMITS: dict[int, FloatArray] = {}
+
+
+def _limits(n_params: int) -> FloatArray:
+    """|d|, |psi| and |kappa_j| limits of a parameter vector of length ``n_params`` (cached)."""
+    lim = _LIMITS.get(n_params)
+    if lim is None:
+        lim = _LIMITS[n_params] = np.concatenate([PARAM_LIMITS_DPSI, np.full(n_params - 2, CURVATURE_LIMIT_1PM)])
+    return lim
+
+
 def fit_single(
     x: FloatArray,
     y: FloatArray,
@@ -499,7 +510,8 @@ def fit_single(
     inv_s = 1.0 / sigma_m
     w0 = inv_s * inv_s
     q = (x * x + y * y - offset * offset) / 2.0
-    lim = np.concatenate([PARAM_LIMITS_DPSI, np.full(P - 2, CURVATURE_LIMIT_1PM)])
+    lim = _limits(P)
+    nlim = -lim
     J = np.empty((n, P))
     f = np.zeros(n)
     for it in range(iterations + 1):
@@ -507,12 +519,13 @@ def fit_single(
         sp, cp = math.sin(psi), math.cos(psi)
         k = basis @ p[2:]
         lat = x * sp + y * cp
-        f = k * (q + d * lat + d * d / 2.0) - lat - d + offset
+        jk = q + d * lat + d * d / 2.0  # df / d kappa_eff
+        f = k * jk - lat - d + offset
         if it == iterations:
             break
         J[:, 0] = k * (lat + d) - 1.0
         J[:, 1] = (k * d - 1.0) * (x * cp - y * sp)
-        np.multiply((q + d * lat + d * d / 2.0)[:, None], basis, out=J[:, 2:])
+        np.multiply(jk[:, None], basis, out=J[:, 2:])
         z = np.abs(f) * inv_s
         if 2 * it < iterations:
             rw = np.minimum(1.0, huber / np.maximum(z, 1e-12))
@@ -521,7 +534,7 @@ def fit_single(
         Jw = J * (w0 * rw)[:, None]
         A = Jw.T @ J + lam_d
         b = Jw.T @ f + lam @ (p - mu)
-        p = np.clip(p - np.linalg.solve(A, b), -lim, lim)
+        p = np.minimum(np.maximum(p - np.linalg.solve(A, b), nlim), lim)
     return p, f
 
 
@@ -531,9 +544,40 @@ def predict_rows(
     """`predict_columns` for one hypothesis when every row lies at one distance (camera without
     yaw or homography): the effective curvature is one number per row, ``row_basis @ knots``.
     Shape (M, R)."""
-    d, psi = float(params[0]), float(params[1])
-    n0, n1 = math.sin(psi), math.cos(psi)
-    k = row_basis @ params[2:]
-    zero = np.zeros(len(g0))
-    a, b, c0 = _row_quadratic(k, d, n0, n1, offsets[:, None], g0[:, 0], g0[:, 1], g1[:, 0], g1[:, 1], zero)
-    return _stable_root(np.broadcast_to(a, c0.shape), np.broadcast_to(b, c0.shape), c0)
+    return RowPredictor(offsets, g0, g1, row_basis).predict(params)
+
+
+class RowPredictor:
+    """`predict_rows` for fixed scan rows and marks, with the rows' constant terms computed once
+    (the guided search predicts every frame). Rows without a homography (``gc = 0``): the
+    quadratic of `_row_quadratic` then reduces to ``a = k |g1|^2 / 2``,
+    ``b = k g0.g1 - (1 - k d) n.g1`` and ``c0 = k |g0|^2 / 2 - (1 - k d) n.g0 + cc``."""
+
+    def __init__(self, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray) -> None:
+        self.o = np.asarray(offsets, dtype=np.float64)[:, None]
+        self.gx0, self.gy0 = g0[:, 0].copy(), g0[:, 1].copy()
+        self.gx1, self.gy1 = g1[:, 0].copy(), g1[:, 1].copy()
+        self.g11 = self.gx1 * self.gx1 + self.gy1 * self.gy1
+        self.g01 = self.gx0 * self.gx1 + self.gy0 * self.gy1
+        self.g00 = self.gx0 * self.gx0 + self.gy0 * self.gy0
+        self.row_basis = np.ascontiguousarray(row_basis)
+        self.shape = (len(self.o), len(self.gx0))
+
+    def predict(self, params: FloatArray) -> FloatArray:
+        """Column of every mark on every row, (M, R); NaN where the mark does not cross the row."""
+        d, psi = float(params[0]), float(params[1])
+        n0, n1 = math.sin(psi), math.cos(psi)
+        k = self.row_basis @ params[2:]
+        o = self.o
+        one = 1.0 - k * d
+        na = self.gx0 * n0 + self.gy0 * n1
+        nb = self.gx1 * n0 + self.gy1 * n1
+        cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
+        a = k * self.g11 / 2.0
+        b = k * self.g01 - one * nb
+        c0 = k * self.g00 / 2.0 - one * na + cc
+        # the root of a u^2 + b u + c0 continuous with -c0/b at a = 0 (as `_stable_root`)
+        disc = b * b - 4.0 * a * c0
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        qq = -(b + np.where(b >= 0, 1.0, -1.0) * sq) / 2.0
+        return np.divide(c0, qq, out=np.full(self.shape, np.nan), where=np.abs(qq) > 1e-12)

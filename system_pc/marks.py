@@ -53,12 +53,12 @@ from system_pc.lane_model import (
     HoughGrid,
     LaneFit,
     LaneGeometry,
+    RowPredictor,
     fit_lane,
     fit_single,
     hough_hypotheses,
     mark_distance,
     predict_columns,
-    predict_rows,
 )
 
 FloatArray = NDArray[np.float64]
@@ -849,12 +849,38 @@ class MarkDetector:
         self._reach_offs = np.arange(int(self._reach.max()) + 1)
         self._inreach = self._reach_offs[None, None, :] <= self._reach[None, :, None]
         self._mr = np.arange(N_MARKS * g.n_rows)
-        rb = self._row_base[None, :, None]
-        sw, fl, gp = g.stripe_px[None, :, None], g.flank_px[None, :, None], g.gap_px[None, :, None]
-        self._track_index = {
-            "w": sw, "g": gp, "gf": gp + fl, "wg": sw + gp, "wgf": sw + gp + fl,
-            "sw": sw.astype(np.float64), "fl": fl.astype(np.float64), "start": rb, "end": rb + g.width_px,
-        }
+        # constants of the guided search (`_track`), all per scan row or per (mark, row) window
+        R, W, M = g.n_rows, g.width_px, N_MARKS
+        self._cs2 = np.zeros((R, W + 1))
+        self._sw_col = g.stripe_px[:, None].astype(np.float64)
+        self._fl_col = g.flank_px[:, None].astype(np.float64)
+        self._fits_sub = g.fits[:, self._sub]
+        self._gate_lo = np.ascontiguousarray(np.broadcast_to(-self._gate_px[None, :], (M, R)))
+        self._gate_hi = np.ascontiguousarray(np.broadcast_to(self._gate_px[None, :], (M, R)))
+        self._windows_key: object = None
+        self._windows_cache: tuple[FloatArray, FloatArray, FloatArray | None] = (self._gate_lo, self._gate_hi, None)
+        self._solid_col = self._solid[:, None]
+        self._half_w = g.stripe_px / 2.0
+        # the stripe operator starting at x fits inside row r for fit_lo[r] <= x <= fit_hi[r]
+        self._fit_lo = (g.gap_px + g.flank_px)[None, :]
+        self._fit_hi = (W - g.stripe_px - g.gap_px - g.flank_px)[None, :]
+        self._row_base3 = self._row_base[None, :, None]
+        self._prob_base = (np.arange(M * R) * (2 * self.config.temporal_range_px + 1)).reshape(M, R, 1)
+        self._step3 = np.array([-1, 0, 1])[:, None]
+        # edge search: side 0 = left of the stripe (rising edge), side 1 = right (falling edge)
+        self._op4 = g.operator_px[None, None, :, None]
+        self._w_minus_op4 = W - self._op4
+        self._side_offs = np.stack([-self._reach_offs, self._reach_offs])[:, None, None, :]
+        self._row_base4 = self._row_base[None, None, :, None]
+        self._sign4 = np.array([1.0, -1.0])[:, None, None, None]
+        self._sign2 = np.repeat([-1.0, 1.0], M * R)
+        self._mr2 = np.arange(2 * M * R)
+        self._edge_lo = (g.operator_px + 1)[None, :]
+        self._edge_hi = (W - g.operator_px - 1)[None, :]
+        self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
+        self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
+        self._param_limits = 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])
+        self._rows = RowPredictor(self._offsets, g.g0, g.g1, g.row_basis) if g.row_basis is not None else None
         self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
 
     def reset(self) -> None:
@@ -985,18 +1011,37 @@ class MarkDetector:
         params, inl, pick, pred, confidence = result
         return self._finish(cand, x, y, params, inl, pick, pred, confidence, False, True)
 
-    def _row_stats(self, cs: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
-        """Detection threshold per row from every 4th column (as `find_candidates`)."""
-        g, cfg = self.geometry, self.config
-        ix = g.index
+    def _row_stats(self, cleft: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
+        """Detection threshold per row from every 4th column (as `find_candidates`).
+
+        ``cleft`` (R, W+1) is the left contrast ``inner - left flank`` of the stripe operator
+        at every start column. Medians by partial sorting (the same order statistics as a sort).
+        """
+        cfg = self.config
         sub = self._sub
-        inner = (cs[ix["in_b"][:, sub]] - cs[ix["in_a"][:, sub]]) / g.stripe_px[:, None]
-        cl = np.sort(np.where(g.fits[:, sub], inner - (cs[ix["l_b"][:, sub]] - cs[ix["l_a"][:, sub]]) / g.flank_px[:, None], 0.0), axis=1)
+        cl = np.where(self._fits_sub, cleft[:, sub], 0.0)
         mid = cl.shape[1] // 2
-        sigma = 1.4826 * np.sort(np.abs(cl - cl[:, mid : mid + 1]), axis=1)[:, mid]
-        lv = np.sort(bands[:, ::4], axis=1)
-        level = lv[:, lv.shape[1] // 2]
+        med = np.partition(cl, mid, axis=1)[:, mid : mid + 1]
+        sigma = 1.4826 * np.partition(np.abs(cl - med), mid, axis=1)[:, mid]
+        lv = bands[:, ::4]
+        level = np.partition(lv, lv.shape[1] // 2, axis=1)[:, lv.shape[1] // 2]
         return np.maximum(np.maximum(cfg.threshold_sigma * sigma, cfg.min_contrast_rel * level), 3.0)
+
+    def _track_windows(self) -> tuple[FloatArray, FloatArray, FloatArray | None]:
+        """(lo, hi, probability or None) of the guided search's windows, (M, R) [px] and
+        (M * R * (2T+1),) flat with 1.0 in cells not ready yet; renewed with the database."""
+        if not self.config.use_statistics:
+            return self._gate_lo, self._gate_hi, None
+        win = self.statistics.temporal_windows()
+        if self._windows_key is not win:
+            slo, shi, ready, prob = win
+            self._windows_cache = (
+                np.where(ready, slo, self._gate_lo),
+                np.where(ready, shi, self._gate_hi),
+                np.where(ready[:, :, None], prob, 1.0).ravel(),
+            )
+            self._windows_key = win
+        return self._windows_cache
 
     def _track(self, bands: NDArray[np.float32]) -> MarkObservation | None:
         """The guided search: each mark only inside its most probable window on each row.
@@ -1007,32 +1052,38 @@ class MarkDetector:
         a weaker mark is accepted there (``window_threshold_ratio``), picks improbable given the
         same mark on the row below are dropped (vertical table), and the road model is refitted
         from the previous frame's. None when that fails: the caller falls back to the full search.
+
+        All (mark, row) windows are searched in one pass: the stripe response of every row is
+        formed once from the rows' cumulative sums, each window reads its stretch of it, and
+        the peak, its sub-pixel position, both edges and the database's probabilities are
+        array lookups over all windows at once.
         """
         assert self._prev_pred is not None and self._prev_fit is not None
         g, cfg, stats = self.geometry, self.config, self.statistics
         R, W = g.n_rows, g.width_px
         prev = self._prev_pred
         use = np.isfinite(prev) & (prev >= -4.0) & (prev <= W + 4.0)
-        lo = np.broadcast_to(-self._gate_px[None, :], prev.shape)
-        hi = np.broadcast_to(self._gate_px[None, :], prev.shape)
-        learned = cfg.use_statistics
-        if learned:
-            slo, shi, ready, prob = stats.temporal_windows()
-            lo = np.where(ready, slo, lo)
-            hi = np.where(ready, shi, hi)
-        if np.count_nonzero(use & self._solid[:, None]) < cfg.min_rows:
+        lo, hi, prob = self._track_windows()
+        learned = prob is not None
+        if np.count_nonzero(use & self._solid_col) < cfg.min_rows:
             return None
-        cs2 = np.zeros((R, W + 1))
+        cs2 = self._cs2
         np.cumsum(bands, axis=1, out=cs2[:, 1:])
         cs = cs2.ravel()
+        # the stripe response S(x) = min(inner - left flank, inner - right flank) on every row
+        ix = g.index
+        inner = (cs[ix["in_b"]] - cs[ix["in_a"]]) / self._sw_col
+        c_left = inner - (cs[ix["l_b"]] - cs[ix["l_a"]]) / self._fl_col
+        c_right = inner - (cs[ix["r_b"]] - cs[ix["r_a"]]) / self._fl_col
+        s_row = np.minimum(c_left, c_right).ravel()
         # the rows' noise and brightness move slowly: their threshold is renewed every 4th frame
         if self._thr is None or self._thr_age >= 4:
-            self._thr = self._row_stats(cs, bands)
+            self._thr = self._row_stats(c_left, bands)
             self._thr_age = 0
         self._thr_age += 1
         thr = self._thr
         # box starts x of the stripe operator whose centre x + w/2 lies in the window (+1 each side)
-        half_w = g.stripe_px / 2.0
+        half_w = self._half_w
         pz = np.where(use, prev, 0.0)
         x_lo = np.floor(pz + lo - half_w).astype(np.int64) - 1
         x_hi = np.ceil(pz + hi - half_w).astype(np.int64) + 1
@@ -1040,74 +1091,69 @@ class MarkDetector:
         n = int(span.max())
         if n <= 2:
             return None
-        xs = x_lo[:, :, None] + np.arange(n)  # (M, R, n)
-        ok = use[:, :, None] & (xs <= x_hi[:, :, None]) & (xs >= 0) & (xs <= W)
-        xc = np.minimum(np.maximum(xs, 0), W)
-        base = self._row_base[None, :, None]
-        xb = base + xc
-        ok &= g.fits.ravel()[xb]
-        ix = self._track_index
-        inner = (cs[np.minimum(xb + ix["w"], ix["end"])] - cs[xb]) / ix["sw"]
-        lft = (cs[np.maximum(xb - ix["g"], ix["start"])] - cs[np.maximum(xb - ix["gf"], ix["start"])]) / ix["fl"]
-        rgt = (cs[np.minimum(xb + ix["wgf"], ix["end"])] - cs[np.minimum(xb + ix["wg"], ix["end"])]) / ix["fl"]
-        S = np.where(ok, np.minimum(inner - lft, inner - rgt), -1e9)
+        ar = np.arange(n)
+        xs = x_lo[:, :, None] + ar  # (M, R, n)
+        # inside the window, and where the operator fits inside the row (an interval per row)
+        a_lo = self._fit_lo - x_lo
+        a_hi = np.where(use, np.minimum(x_hi, self._fit_hi) - x_lo, -1)
+        ok = (ar >= a_lo[:, :, None]) & (ar <= a_hi[:, :, None])
+        xb = self._row_base3 + np.minimum(np.maximum(xs, 0), W)
+        S = np.where(ok, s_row[xb], -1e9)
         if learned:
-            dj = np.rint((xs + half_w[None, :, None] - pz[:, :, None]) / stats.scale).astype(np.int64) + stats.range
+            assert prob is not None
+            dj = xs + half_w[:, None] - pz[:, :, None]
+            if stats.scale != 1.0:
+                dj = dj / stats.scale
+            dj = np.rint(dj).astype(np.int64) + stats.range
             dj = np.minimum(np.maximum(dj, 0), 2 * stats.range)
-            pr = prob.reshape(-1, prob.shape[2])[self._mr[:, None], dj.reshape(len(self._mr), n)].reshape(S.shape)
-            pr = np.where(ready[:, :, None], pr, 1.0)
+            score_s = S * prob[self._prob_base + dj]
         else:
-            pr = 1.0
+            score_s = S
         low = (thr * cfg.window_threshold_ratio)[None, :, None]
+        mid = S[:, :, 1:-1]
         peak = np.zeros(S.shape, dtype=bool)
-        peak[:, :, 1:-1] = (S[:, :, 1:-1] >= S[:, :, :-2]) & (S[:, :, 1:-1] > S[:, :, 2:])
-        score = np.where(peak & (low <= S), S * pr, -1.0)
+        np.logical_and(mid >= S[:, :, :-2], mid > S[:, :, 2:], out=peak[:, :, 1:-1])
+        peak &= low <= S
+        score = np.where(peak, score_s, -1.0)
         j = np.argmax(score, axis=2)
-        S2 = S.reshape(-1, n)
-        mr = self._mr
-        jf = j.ravel()
-        valid = (score.reshape(-1, n)[mr, jf] > 0).reshape(j.shape)
+        jf = self._mr * n + j.ravel()
+        valid = (score.ravel()[jf] > 0).reshape(j.shape)
         if np.count_nonzero(valid) < cfg.min_points:
             return None
-        sv = S2[mr, jf].reshape(j.shape)
-        sm = S2[mr, np.maximum(jf - 1, 0)].reshape(j.shape)
-        sp = S2[mr, np.minimum(jf + 1, n - 1)].reshape(j.shape)
+        # sub-pixel peak from a parabola through S at j-1, j, j+1
+        sm, sv, sp = S.ravel()[np.minimum(np.maximum(jf + self._step3, self._mr * n), self._mr * n + (n - 1))].reshape((3,) + j.shape)
         den = sm - 2.0 * sv + sp
         okd = valid & (np.abs(den) > 1e-9)
         dp = np.where(okd, 0.5 * (sm - sp) / np.where(okd, den, 1.0), 0.0)
         centre0 = x_lo + j + np.minimum(np.maximum(dp, -0.5), 0.5) + half_w
-        # edges from the box derivative on both sides of the stripe
-        k = g.operator_px[None, :, None]
-        offs = self._reach_offs
-        c_int = np.rint(np.where(valid, centre0, 0.0)).astype(np.int64)[:, :, None]
-        li = np.minimum(np.maximum(c_int - offs, k), W - k)
-        ri = np.minimum(np.maximum(c_int + offs, k), W - k)
-        bli, bri = base + li, base + ri
-        dl = np.where(self._inreach, (cs[bli + k] - 2.0 * cs[bli] + cs[bli - k]) / k, -np.inf)
-        dr = np.where(self._inreach, -(cs[bri + k] - 2.0 * cs[bri] + cs[bri - k]) / k, -np.inf)
-        nl = dl.shape[2]
-        a1 = np.argmax(dl, axis=2).ravel()
-        a2 = np.argmax(dr, axis=2).ravel()
-        dl2, dr2 = dl.reshape(-1, nl), dr.reshape(-1, nl)
-        m1 = dl2[mr, a1].reshape(j.shape)
-        m2 = dr2[mr, a2].reshape(j.shape)
-        e1 = li.reshape(-1, nl)[mr, a1].reshape(j.shape) - _vertex2(dl2, a1, mr).reshape(j.shape)
-        e2 = ri.reshape(-1, nl)[mr, a2].reshape(j.shape) + _vertex2(dr2, a2, mr).reshape(j.shape)
+        # edges from the box derivative on both sides of the stripe (left and right at once)
+        k = self._op4
+        c_int = np.rint(np.where(valid, centre0, 0.0)).astype(np.int64)[None, :, :, None]
+        side = np.minimum(np.maximum(c_int + self._side_offs, k), self._w_minus_op4)  # (2, M, R, L)
+        bs = self._row_base4 + side
+        der = np.where(self._inreach, (cs[bs + k] - 2.0 * cs[bs] + cs[bs - k]) / k * self._sign4, -np.inf)
+        nl = der.shape[3]
+        der2 = der.reshape(-1, nl)
+        rows2 = self._mr2
+        a = np.argmax(der2, axis=1)
+        m12 = der2[rows2, a].reshape((2,) + j.shape)
+        e12 = (side.reshape(-1, nl)[rows2, a] + self._sign2 * _vertex2(der2, a, rows2)).reshape((2,) + j.shape)
+        m1, m2 = m12
+        e1, e2 = e12
         good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
         x1 = np.where(good, e1, centre0 - half_w)
         x2 = np.where(good, e2, centre0 + half_w)
-        kr = g.operator_px[None, :]
-        valid &= (x1 >= kr + 1) & (x2 <= W - kr - 1)
+        valid &= (x1 >= self._edge_lo) & (x2 <= self._edge_hi)
         centre = (x1 + x2) / 2.0
         # one stripe cannot be two marks: the weaker claim loses
         strength = np.where(valid, sv / thr[None, :], 0.0)
         near = np.abs(centre[:, None, :] - centre[None, :, :]) < 1.0
         if np.count_nonzero(near & valid[:, None, :] & valid[None, :, :]) > 3 * R:
-            for a, b in ((0, 1), (1, 2), (0, 2)):
-                clash = valid[a] & valid[b] & (np.abs(centre[a] - centre[b]) < 1.0)
-                lose_a = clash & (strength[a] < strength[b])
-                valid[a] &= ~lose_a
-                valid[b] &= ~(clash & ~lose_a)
+            for ma, mb in ((0, 1), (1, 2), (0, 2)):
+                clash = valid[ma] & valid[mb] & (np.abs(centre[ma] - centre[mb]) < 1.0)
+                lose_a = clash & (strength[ma] < strength[mb])
+                valid[ma] &= ~lose_a
+                valid[mb] &= ~(clash & ~lose_a)
         if learned:
             both = valid[:, 1:] & valid[:, :-1]
             mm, rr = np.nonzero(both)
@@ -1121,37 +1167,38 @@ class MarkDetector:
         mi, ri_ = np.nonzero(valid)
         u = centre[mi, ri_]
         den = 1.0 + g.gc[ri_] * u
-        px = (g.g0[ri_, 0] + u * g.g1[ri_, 0]) / den
-        py = (g.g0[ri_, 1] + u * g.g1[ri_, 1]) / den
+        px = (self._g0x[ri_] + u * self._g1x[ri_]) / den
+        py = (self._g0y[ri_] + u * self._g1y[ri_]) / den
         sig = self._sigma_m[ri_]
         offs_m = self._offsets[mi]
         basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)
-        params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, self._priors(True), iterations=2)
+        prior = self._priors(True)
+        params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
         inl_pts = np.abs(f) <= self._gate_m[ri_]
-        if np.count_nonzero(inl_pts) < cfg.min_points:
+        n_inl = int(np.count_nonzero(inl_pts))
+        if n_inl < cfg.min_points:
             return None
-        if not np.all(inl_pts):
+        all_in = n_inl == len(inl_pts)
+        if not all_in:
             params, f = fit_single(
-                px[inl_pts], py[inl_pts], offs_m[inl_pts], sig[inl_pts], basis[inl_pts], params, self._priors(True), iterations=1,
+                px[inl_pts], py[inl_pts], offs_m[inl_pts], sig[inl_pts], basis[inl_pts], params, prior, iterations=1,
             )
         inl = np.zeros(valid.shape, dtype=bool)
         inl[mi[inl_pts], ri_[inl_pts]] = True
-        if g.row_basis is not None:
-            pred = predict_rows(params, self._offsets, g.g0, g.g1, g.row_basis)
+        if self._rows is not None:
+            pred = self._rows.predict(params)
         else:
             pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)
-        confidence = self._confidence(inl, pred, valid)
-        if not self._acceptable(params, inl, confidence):
+        n_rows = int(np.count_nonzero(inl.any(axis=0)))
+        confidence = self._confidence(inl, pred, valid, n_inl)
+        if not self._acceptable_counts(params, n_inl, n_rows, confidence):
             return None
-        fr = f if np.all(inl_pts) else f
         w = 1.0 / sig[inl_pts] ** 2
-        rms = float(np.sqrt(np.sum(w * fr * fr) / np.sum(w))) if len(fr) == int(np.count_nonzero(inl_pts)) else 0.0
-        fit = LaneFit(
-            float(params[0]), float(params[1]), float(params[2]), rms,
-            int(np.count_nonzero(inl)), int(np.count_nonzero(inl.any(axis=0))), tuple(float(v) for v in params[2:]),
-        )
+        rms = math.sqrt(float(np.sum(w * f * f)) / float(np.sum(w)))
+        pl = params.tolist()
+        fit = LaneFit(pl[0], pl[1], pl[2], rms, n_inl, n_rows, tuple(pl[2:]))
         cols = np.where(inl, centre, np.nan)
-        if learned and confidence >= 0.6 and fit.n_points >= 2 * cfg.min_points:
+        if learned and confidence >= 0.6 and n_inl >= 2 * cfg.min_points:
             stats.learn(cols, inl, self._prev_pred)
         self._prev_fit = fit
         self._prev_pred = pred
@@ -1222,20 +1269,23 @@ class MarkDetector:
             return None
         return params, inl, pick, pred, confidence
 
-    def _confidence(self, inl: BoolArray, pred: FloatArray, valid: BoolArray) -> float:
-        view = self._in_view(pred) & self._solid[:, None]
+    def _confidence(self, inl: BoolArray, pred: FloatArray, valid: BoolArray, n_inliers: int | None = None) -> float:
+        view = self._in_view(pred) & self._solid_col
         n_view = int(np.count_nonzero(view))
         seen = float(np.count_nonzero(inl & view)) / n_view if n_view else 0.0
-        share = float(np.count_nonzero(inl)) / max(int(np.count_nonzero(valid)), 1)
+        n_inl = int(np.count_nonzero(inl)) if n_inliers is None else n_inliers
+        share = float(n_inl) / max(int(np.count_nonzero(valid)), 1)
         return seen * share
 
     def _acceptable(self, params: FloatArray, inl: BoolArray, confidence: float) -> bool:
-        n_rows = int(np.count_nonzero(inl.any(axis=0)))
+        return self._acceptable_counts(params, int(np.count_nonzero(inl)), int(np.count_nonzero(inl.any(axis=0))), confidence)
+
+    def _acceptable_counts(self, params: FloatArray, n_points: int, n_rows: int, confidence: float) -> bool:
         return (
-            int(np.count_nonzero(inl)) >= self.config.min_points
+            n_points >= self.config.min_points
             and n_rows >= self.config.min_rows
             and confidence >= 0.3
-            and bool(np.all(np.abs(params[:3]) < 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])))
+            and bool(np.all(np.abs(params[:3]) < self._param_limits))
         )
 
     def _finish(
