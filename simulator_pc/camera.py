@@ -18,6 +18,7 @@ every image row; perception is tested against it.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -39,6 +40,7 @@ _SS = 2  # supersampling factor: polygons are filled at 2x and area-averaged (an
 # pixel (a quarter of a native one) before filling.
 _ERODE_PX = 0.5 / _SS
 _NEAR_M = 0.3  # near clipping plane [m]
+_ERODE_FIX = _ERODE_PX * _SS * _SCALE  # the erosion in fixed-point units of the supersampled fill
 # Longest station step along a dash [m]: its chord error on the tightest built-in radius (20 m)
 # is 0.5^2 / (8 * 20) = 1.6 mm, a tenth of a supersampled pixel even 2 m ahead.
 _DASH_STEP_M = 0.5
@@ -162,8 +164,18 @@ class _Layout:
     """+1 at a side's start, -1 at its end: direction of the end's inward move along the side."""
     starts: NDArray[np.intp]
     """First vertex of every ring, then the total vertex count."""
-    dash_frac: FloatArray
-    """Stations of a dash as fractions of its length."""
+    padded_station: NDArray[np.intp]
+    """The padded layout of `Camera._polygons_in_front`: every side gets a copy of its first
+    vertex before it and of its last after it, so central differences over the whole array are
+    the right one-sided ones at the side ends. Per padded vertex: index of its station."""
+    padded_dmul: FloatArray
+    """Per padded vertex: [1, 1, d, d, 1], turning centreline rows into road-point rows."""
+    padded_end_sign: FloatArray
+    """Per padded vertex, shape (V, 1): ``end_sign`` at the side ends, 0 elsewhere."""
+    padded_real: NDArray[np.intp]
+    """The padded positions of the real vertices, in order."""
+    dash_weights: FloatArray
+    """(2, m): dash stations = [a, b] @ dash_weights, m stations from a to b."""
 
 
 class Camera:
@@ -179,6 +191,7 @@ class Camera:
         near = np.arange(-4.0, 20.0, 1.0)
         far = np.arange(20.0, c.view_distance_m + 1e-9, 2.0)
         self._offsets = np.concatenate([near, far])
+        self._offsets_list = self._offsets.tolist()
         pal = c.palette
         if c.color == "gray":
             def luma(bgr: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -211,13 +224,26 @@ class Camera:
         self._ground = np.full(
             ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS), codes["grass"], dtype=np.uint8
         )
-        # projection onto the supersampled ground image in fixed point, shifted onto OpenCV's
-        # fill convention: (u, v) = (X/Z, Y/Z) * scale + offset
-        k = _SS * _SCALE
-        self._proj_scale = np.array([self._f * k, self._f * k])
-        self._proj_offset = np.array(
-            [(c.cx_px * _SS - 0.5) * _SCALE, (c.cy_px * _SS - 0.5 - self._ground_v0) * _SCALE]
-        )
+        # Forward distances (camera heading frame) of the near plane and of the ground seen on
+        # the image's bottom edge: a road cross-section between them is in front of the camera
+        # and out of the picture (see `_nearest_station`).
+        self._near_fwd_m = (_NEAR_M - c.height_m * self._sp) / self._cp + 0.05
+        bottom = float(self.ground_point_of_pixel(np.array([c.cx_px]), np.array([float(c.height_px)]))[0][0])
+        # 0.1 m short of the bottom edge: several pixels, more than the erosion moves the start
+        self._bottom_fwd_m: float | None = bottom - 0.1
+        if not (np.isfinite(bottom) and self._bottom_fwd_m > self._near_fwd_m + 0.3):
+            self._bottom_fwd_m = None
+        # Camera ground frame (forward F, left L, 1) -> fill coordinates: camera X = -L,
+        # Y = h cos(pitch) - F sin(pitch), Z = F cos(pitch) + h sin(pitch), then X' = s X + u0 Z,
+        # Y' = s Y + v0 Z with the fixed-point scale s and the principal point (u0, v0) of the
+        # supersampled ground image, shifted onto OpenCV's fill convention.
+        scale = self._f * _SS * _SCALE
+        u0 = (c.cx_px * _SS - 0.5) * _SCALE
+        v0 = (c.cy_px * _SS - 0.5 - self._ground_v0) * _SCALE
+        to_fill = np.array([[scale, 0.0, 0.0], [0.0, scale, 0.0], [u0, v0, 1.0]])
+        self._ground_to_fill = np.array([[0.0, -self._sp, self._cp], [-1.0, 0.0, 0.0]]) @ to_fill
+        self._fill_const = np.array([0.0, c.height_m * self._cp, c.height_m * self._sp]) @ to_fill
+        self._lim_fix = 8.0 * _SS * max(c.width_px, c.height_px) * _SCALE
 
     def _colour_tables(self) -> list[NDArray[np.uint8]]:
         """Per BGR channel: averaged class code (n_asphalt + 5 n_mark of 4 samples) -> colour."""
@@ -300,42 +326,57 @@ class Camera:
             starts.append(v0)
             v0 += 2 * length
         cat = np.concatenate
+        frac = np.linspace(0.0, 1.0, m)
+        station, d_m = cat(si), cat(dd).astype(np.float64)
+        ends_a, esign_a = cat(ends), cat(esign)
+        # padded layout: [first, side..., last] for every side; sides are the ring halves
+        side_starts = ends_a[0::2]
+        side_lengths = ends_a[1::2] - side_starts + 1
+        src_idx = cat([cat([[a], a + np.arange(length), [a + length - 1]]) for a, length in zip(side_starts, side_lengths, strict=True)])
+        real = cat([1 + np.cumsum(np.concatenate([[0], side_lengths[:-1] + 2]))[i] + np.arange(length) for i, length in enumerate(side_lengths)])
+        pad_sign = np.zeros((len(src_idx), 1))
+        pad_sign[real[ends_a], 0] = esign_a  # real vertex r sits at padded position real[r]
+        pad_d = d_m[src_idx]
+        dmul = np.ones((len(src_idx), 5))
+        dmul[:, 2] = pad_d
+        dmul[:, 3] = pad_d
         layout = _Layout(
-            station=cat(si), d_m=cat(dd).astype(np.float64), prv=cat(prv), nxt=cat(nxt),
-            partner=cat(partner), ring_next=cat(ring_nxt), ends=cat(ends), end_sign=cat(esign),
-            starts=np.array(starts + [v0]), dash_frac=np.linspace(0.0, 1.0, m),
+            station=station, d_m=d_m, prv=cat(prv), nxt=cat(nxt),
+            partner=cat(partner), ring_next=cat(ring_nxt), ends=ends_a, end_sign=esign_a,
+            starts=np.array(starts + [v0]), padded_station=station[src_idx], padded_dmul=dmul,
+            padded_end_sign=pad_sign, padded_real=real, dash_weights=np.stack([1.0 - frac, frac]),
         )
         if len(self._layouts) > 64:
             self._layouts.clear()
         self._layouts[key] = layout
         return layout
 
-    def _polygons(self, lay: _Layout, x: FloatArray, y: FloatArray, z: FloatArray) -> list[NDArray[np.int32] | None]:
+    def _polygons_clipped(self, lay: _Layout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
         """Erode, clip against the near plane, project and convert the rings to fixed point.
 
-        Erosion moves every vertex ``_ERODE_PX`` pixels inwards in the image along its side's
-        image-space normal (oriented towards the other side); the end vertices of a side also
-        move along its tangent, so dashes shrink at their ends too. Moving (X, Y) by
-        (du, dv) * Z / f moves the projection by exactly (du, dv) pixels.
+        The general path, for any pose; ``xyz`` are the vertices in fill coordinates (see
+        `_fill_matrix`). Erosion moves every vertex ``_ERODE_PX`` pixels inwards in the image
+        along its side's image-space normal (oriented towards the other side); the end vertices
+        of a side also move along its tangent, so dashes shrink at their ends too. Moving (X, Y)
+        by (du, dv) * Z moves the projection by exactly (du, dv).
 
         Clipping is Sutherland-Hodgman against the plane Z = near, exact in 3-D (straight edges
         stay straight), vectorised over all edges of all rings: edge i emits vertex i if it is in
         front of the plane, then the crossing point if the edge crosses it. Returns one polygon
         per ring for cv2.fillPoly, None for a vanished ring.
         """
-        c = self.config
-        zn = np.maximum(z, _NEAR_M)
-        uv = np.stack([x / zn, y / zn])  # normalised image coordinates (pixels / f), (2, V)
-        t = uv[:, lay.nxt] - uv[:, lay.prv]
-        t /= np.maximum(np.sqrt(t[0] * t[0] + t[1] * t[1]), 1e-12)
-        w = uv[:, lay.partner] - uv
-        inward = np.sign(t[0] * w[1] - t[1] * w[0])
-        du = -t[1] * inward
-        dv = t[0] * inward
-        du[lay.ends] += lay.end_sign * t[0, lay.ends]
-        dv[lay.ends] += lay.end_sign * t[1, lay.ends]
-        kz = (_ERODE_PX / self._f) * z
-        p = np.stack([x + du * kz, y + dv * kz, z], axis=1)  # (V, 3) camera coordinates
+        z = xyz[:, 2]
+        uv = xyz[:, :2] / np.maximum(z, _NEAR_M)[:, None]  # projections (of the clamped depth)
+        t = uv[lay.nxt] - uv[lay.prv]
+        t /= np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12)[:, None]
+        w = uv[lay.partner] - uv
+        inward = np.sign(t[:, 0] * w[:, 1] - t[:, 1] * w[:, 0])
+        du = -t[:, 1] * inward
+        dv = t[:, 0] * inward
+        du[lay.ends] += lay.end_sign * t[lay.ends, 0]
+        dv[lay.ends] += lay.end_sign * t[lay.ends, 1]
+        kz = _ERODE_FIX * z
+        p = np.stack([xyz[:, 0] + du * kz, xyz[:, 1] + dv * kz, z], axis=1)
         inside = z >= _NEAR_M
         bounds = lay.starts
         if not inside.all():
@@ -350,15 +391,81 @@ class Camera:
             p = np.stack([p, crossing], axis=1).reshape(-1, 3)[keep]
             counts = np.add.reduceat(keep, 2 * bounds[:-1])
             bounds = np.concatenate([[0], np.cumsum(counts)])
-        lim = 8 * _SS * max(c.width_px, c.height_px)
-        # supersampled continuous coordinates, shifted onto OpenCV's fill convention, fixed point
-        uv_px = p[:, :2] / p[:, 2:3]
-        uv_px *= self._proj_scale
-        uv_px += self._proj_offset
-        np.clip(uv_px, -lim * _SCALE, lim * _SCALE, out=uv_px)
+        return self._split(p[:, :2] / p[:, 2:3], bounds)
+
+    def _polygons_in_front(self, lay: _Layout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
+        """The same as `_polygons_clipped` for rings wholly in front of the near plane.
+
+        ``xyz`` are the padded vertices (see `_Layout.padded_station`). Nothing to clip, so the
+        erosion is done on the projected vertices. A ground region in front of the camera
+        projects with its orientation kept, and every ring runs along its left side forward: in
+        the image each ring turns the same way and its inside lies on the left of the direction
+        of travel, so no per-vertex test of the inward side is needed.
+        """
+        p = xyz[:, :2] / xyz[:, 2:3]
+        t = np.empty_like(p)
+        t[1:-1] = p[2:] - p[:-2]  # central differences, one-sided at the side ends (padding)
+        t[:: len(t) - 1] = 0.0  # the first and last (padding) vertices have no neighbours
+        t *= (_ERODE_FIX / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12))[:, None]
+        p[:, 0] -= t[:, 1]
+        p[:, 1] += t[:, 0]
+        t *= lay.padded_end_sign
+        p += t
+        return self._split(p[lay.padded_real], lay.starts)
+
+    def _split(self, uv_px: FloatArray, bounds: NDArray[np.intp]) -> list[NDArray[np.int32] | None]:
+        """Fixed-point polygons from projected vertices (clamped far outside the image)."""
+        np.maximum(uv_px, -self._lim_fix, out=uv_px)
+        np.minimum(uv_px, self._lim_fix, out=uv_px)
         pts = np.rint(uv_px).astype(np.int32)
         b = bounds.tolist()
         return [pts[b[r] : b[r + 1]] if b[r + 1] - b[r] >= 3 else None for r in range(len(b) - 1)]
+
+    def _nearest_station(self, road: Road, px: float, py: float, yaw: float, s_hint: float) -> float | None:
+        """A station whose road cross-section lies between the near plane and the bottom row.
+
+        Starting the road there, every vertex is in front of the camera and the start edge is out
+        of the picture, so nothing needs clipping (`_polygons_in_front`). Newton steps on the
+        forward distance of the centreline; None when the camera cannot see the road that way
+        (a steep camera that sees the ground below the near plane, the road across the view).
+        """
+        top = self._bottom_fwd_m
+        if top is None:
+            return None
+        h = road.half_width_m
+        cyaw, syaw = math.cos(yaw), math.sin(yaw)
+        s = s_hint
+        for _ in range(3):
+            x, y, th = road.centreline_at(s)
+            g = math.cos(th - yaw)  # d(forward)/ds
+            if g < 0.5:
+                return None
+            spread = h * math.sqrt(max(0.0, 1.0 - g * g))  # forward extent of the half-width
+            fwd = (x - px) * cyaw + (y - py) * syaw
+            lo, hi = self._near_fwd_m + spread, top - spread
+            if lo <= fwd <= hi:
+                return s
+            if lo > hi:
+                return None
+            s += (max(lo, hi - 0.1) - fwd) / g
+        return None
+
+    def _fill_matrix(self, px: float, py: float, yaw: float) -> FloatArray:
+        """Rows [x, y, d cos theta, d sin theta, 1] of road points -> fill coordinates.
+
+        Fill coordinates (X', Y', Z) are the camera coordinates mapped so that X'/Z, Y'/Z are
+        the fixed-point positions in the supersampled ground image; Z is the camera depth.
+        A road point at offset d from the centreline point (x, y) of heading theta lies at
+        (x - d sin theta, y + d cos theta), linear in the row.
+        """
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        # forward and left of the camera, in its heading frame (the ground frame of the camera)
+        ground = np.array(
+            [[cy, -sy], [sy, cy], [sy, cy], [-cy, sy], [-(px * cy + py * sy), px * sy - py * cy]]
+        )
+        m = ground @ self._ground_to_fill
+        m[4] += self._fill_const
+        return m
 
     # -- rendering --------------------------------------------------------------------------
     def render(
@@ -372,16 +479,44 @@ class Camera:
         px, py, yaw = self.camera_pose(x_m, y_m, yaw_rad)
         if s_hint is None:
             s_hint = float(road.to_frenet(px, py)[0])
-        s = s_hint + self._offsets
-        if not road.closed:
-            s = s[(s >= 0.0) & (s <= road.length_m)]
         out = np.empty(c.shape, dtype=np.uint8)
         hr = self._horizon_row
         out[:hr] = self._sky_value
-        if len(s) < 2:
+        s_near = self._nearest_station(road, px, py, yaw, s_hint)
+        polys = self._scene(road, px, py, yaw, s_hint, s_near)
+        if polys is None:  # the road comes back behind the camera: clip it after all
+            polys = self._scene(road, px, py, yaw, s_hint, None)
+        if not polys:
             out[hr:] = self._grass_value
             return out
+        ground = self._ground.copy()
+        if polys[0] is not None:
+            cv2.fillPoly(ground, [polys[0]], self._code_asphalt, lineType=cv2.LINE_8, shift=_SHIFT)
+        marks = [p for p in polys[1:] if p is not None]
+        if marks:
+            cv2.fillPoly(ground, marks, self._code_mark, lineType=cv2.LINE_8, shift=_SHIFT)
+        self._compose(ground, out)
+        return out
+
+    def _scene(
+        self, road: Road, px: float, py: float, yaw: float, s_hint: float, s_near: float | None
+    ) -> list[NDArray[np.int32] | None] | None:
+        """Fixed-point polygons of the asphalt, the edge lines and the dashes in view.
+
+        With ``s_near`` (see `_nearest_station`) the road starts there and must lie wholly in
+        front of the camera (else None); without it the road starts a few metres behind the
+        camera and is clipped. An empty list when no road is in view.
+        """
+        if s_near is None:
+            s = s_hint + self._offsets
+        else:  # from s_near on: the first station further than 0.25 m beyond it is moved there
+            s = s_hint + self._offsets[max(bisect.bisect_right(self._offsets_list, s_near - s_hint + 0.25) - 1, 0) :]
+            s[0] = s_near
+        if not road.closed:
+            s = s[(s >= 0.0) & (s <= road.length_m)]
         n = len(s)
+        if n < 2:
+            return []
         s_lo, s_hi = float(s[0]), float(s[-1])
         spec = road.mark_spec
         period, dash = spec.period_m, spec.dash_m
@@ -404,30 +539,21 @@ class Camera:
         m = min(max(2, math.ceil(dash / _DASH_STEP_M) + 1), 64)
         lay = self._layout(n, k, m, pairs)
         if k:
-            ab = np.array(dashes)
-            s = np.concatenate([s, (ab[:, :1] + (ab[:, 1:] - ab[:, :1]) * lay.dash_frac).ravel()])
-        # Centreline at every station, in the camera's ground frame: forward/left of the centre
-        # point and of the unit left normal; any point at offset d is (f0 + d nf, l0 + d nl).
-        sw = np.mod(s, road.length_m) if road.closed else s
-        th = np.interp(sw, road.s, road.theta)
-        dx = np.interp(sw, road.s, road.x) - px
-        dy = np.interp(sw, road.s, road.y) - py
-        cyaw, syaw = math.cos(yaw), math.sin(yaw)
-        phi = yaw - th
-        st = lay.station
-        d = lay.d_m
-        fwd = (dx * cyaw + dy * syaw)[st] + d * np.sin(phi)[st]
-        lft = (dy * cyaw - dx * syaw)[st] + d * np.cos(phi)[st]
-        h_cam = c.height_m
-        polys = self._polygons(lay, -lft, h_cam * self._cp - fwd * self._sp, fwd * self._cp + h_cam * self._sp)
-        ground = self._ground.copy()
-        if polys[0] is not None:
-            cv2.fillPoly(ground, [polys[0]], self._code_asphalt, lineType=cv2.LINE_8, shift=_SHIFT)
-        marks = [p for p in polys[1:] if p is not None]
-        if marks:
-            cv2.fillPoly(ground, marks, self._code_mark, lineType=cv2.LINE_8, shift=_SHIFT)
-        self._compose(ground, out)
-        return out
+            s = np.concatenate([s, (np.array(dashes) @ lay.dash_weights).ravel()])
+        # centreline rows [x, y, cos, sin, 1] at every station, linearly interpolated
+        u = (np.mod(s, road.length_m) if road.closed else s) * (1.0 / road.ds_m)
+        i = u.astype(np.intp)
+        np.minimum(i, len(road.s) - 2, out=i)
+        rows = road.centreline_table[i] + (u - i)[:, None] * road.centreline_steps[i]
+        fill = self._fill_matrix(px, py, yaw)
+        if s_near is None:
+            q = rows[lay.station]
+            q[:, 2:4] *= lay.d_m[:, None]
+            return self._polygons_clipped(lay, q @ fill)
+        xyz = (rows[lay.padded_station] * lay.padded_dmul) @ fill
+        if xyz[:, 2].min() < _NEAR_M:
+            return None
+        return self._polygons_in_front(lay, xyz)
 
     def _compose(self, ground: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
         """Area-average the supersampled ground into the rows below the horizon of ``out``.

@@ -146,12 +146,27 @@ class Road:
         if not np.allclose(spacing, spacing[0], rtol=1e-6, atol=1e-9):
             raise ValueError("centreline samples must be equally spaced in s")
         self._ds = float(spacing[0])
+        # Python-float copies for the scalar hot path (`centreline_at`, once or more per step)
         self._xl, self._yl, self._tl = self.x.tolist(), self.y.tolist(), self.theta.tolist()
+        self._sl = self.s.tolist()
+        self._length = float(self.s[-1])
+        self._last = n - 2
+        #: Per sample [x, y, cos theta, sin theta, 1], and the steps to the next sample: the
+        #: camera interpolates whole rows of it at once (a point at offset d is linear in the row).
+        self.centreline_table = np.column_stack(
+            [self.x, self.y, np.cos(self.theta), np.sin(self.theta), np.ones(n)]
+        )
+        self.centreline_steps = np.diff(self.centreline_table, axis=0)
 
     # -- geometry ---------------------------------------------------------------------------
     @property
     def length_m(self) -> float:
         return float(self.s[-1])
+
+    @property
+    def ds_m(self) -> float:
+        """Spacing of the centreline samples in s [m]."""
+        return self._ds
 
     @property
     def width_m(self) -> float:
@@ -236,11 +251,11 @@ class Road:
             return s[0], d[0]
         return s, d
 
-    def _sample(self, s: float) -> tuple[float, float, float]:
-        """Centreline (x, y, theta) at station s by linear interpolation, scalar and fast."""
-        s = s % self.length_m if self.closed else min(max(s, 0.0), self.length_m)
-        i = min(int(s / self._ds), len(self.s) - 2)
-        f = (s - self.s[i]) / self._ds
+    def centreline_at(self, s: float) -> tuple[float, float, float]:
+        """Centreline (x, y, theta) at one station s by linear interpolation: scalar and fast."""
+        s = s % self._length if self.closed else min(max(s, 0.0), self._length)
+        i = min(int(s / self._ds), self._last)
+        f = (s - self._sl[i]) / self._ds
         x0, y0, t0 = self._xl[i], self._yl[i], self._tl[i]
         return (
             x0 + f * (self._xl[i + 1] - x0),
@@ -256,13 +271,13 @@ class Road:
         """
         s = s_hint
         for _ in range(3):
-            cx, cy, th = self._sample(s)
+            cx, cy, th = self.centreline_at(s)
             c, sn = math.cos(th), math.sin(th)
             ds = (x - cx) * c + (y - cy) * sn
             s += ds
             if abs(ds) < 1e-7:
                 break
-        cx, cy, th = self._sample(s)
+        cx, cy, th = self.centreline_at(s)
         d = -(x - cx) * math.sin(th) + (y - cy) * math.cos(th)
         if abs(s - s_hint) > 10.0 or abs(d) > 2.0 * self.width_m:
             s2, d2 = self.to_frenet(x, y)
@@ -271,7 +286,7 @@ class Road:
 
     def heading_error(self, s: float, yaw_rad: float) -> float:
         """Vehicle yaw minus road heading at s, wrapped to (-pi, pi]; positive = pointing left."""
-        e = yaw_rad - self._sample(s)[2]
+        e = yaw_rad - self.centreline_at(s)[2]
         return float(math.atan2(math.sin(e), math.cos(e)))
 
     def progress(self, s_from: float, s_to: float) -> float:
