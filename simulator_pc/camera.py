@@ -207,13 +207,13 @@ class Camera:
         # class codes mapped to colours after averaging (see `_compose`).
         self._ground_v0 = self._horizon_row * _SS
         if c.color == "gray":
-            self._luts: list[NDArray[np.uint8]] | None = None
+            self._lut: NDArray[np.int32] | None = None
             codes = {k: self._colors[k][0] for k in ("grass", "asphalt", "mark")}
             self._sky_value: Any = self._colors["sky"][0]
             self._grass_value: Any = codes["grass"]
         else:
             codes = {"grass": 0, "asphalt": 4, "mark": 20}
-            self._luts = self._colour_tables()
+            self._lut = self._colour_table()
             # colour rows are copied from templates: a broadcast 3-value fill is far slower
             self._sky_value = np.empty((self._horizon_row, c.width_px, 3), dtype=np.uint8)
             self._sky_value[:] = self._colors["sky"]
@@ -245,16 +245,20 @@ class Camera:
         self._fill_const = np.array([0.0, c.height_m * self._cp, c.height_m * self._sp]) @ to_fill
         self._lim_fix = 8.0 * _SS * max(c.width_px, c.height_px) * _SCALE
 
-    def _colour_tables(self) -> list[NDArray[np.uint8]]:
-        """Per BGR channel: averaged class code (n_asphalt + 5 n_mark of 4 samples) -> colour."""
-        tables = np.zeros((3, 256), dtype=np.uint8)
+    def _colour_table(self) -> NDArray[np.int32]:
+        """Averaged class code (n_asphalt + 5 n_mark of 4 samples) -> the BGR colour's bytes.
+
+        Every entry holds the B, G, R bytes (and a spare one) of one colour in memory order, so
+        one table look-up gives 4 bytes per pixel and a BGRA -> BGR conversion packs them.
+        """
+        table = np.zeros((256, 4), dtype=np.uint8)
         g, a, m = (np.array(self._colors[k], dtype=np.int64) for k in ("grass", "asphalt", "mark"))
         for nm in range(5):
             for na in range(5 - nm):
                 ng = 4 - na - nm
                 # the same rounding as area-averaging four uint8 samples: (sum + 2) // 4
-                tables[:, na + 5 * nm] = (ng * g + na * a + nm * m + 2) // 4
-        return [np.ascontiguousarray(t) for t in tables]
+                table[na + 5 * nm, :3] = (ng * g + na * a + nm * m + 2) // 4
+        return table.view(np.int32)
 
     # -- geometry ---------------------------------------------------------------------------
     def camera_pose(self, x_m: float, y_m: float, yaw_rad: float) -> tuple[float, float, float]:
@@ -561,18 +565,19 @@ class Camera:
         Grey frames are filled with their luma and averaged straight into place. Colour frames
         are filled with class codes (grass 0, asphalt 4, mark 20): the average of a 2x2 block is
         then n_asphalt + 5 n_mark, which a table maps to exactly the colour that averaging the
-        colours would give, for a third of the work.
+        colours would give, for a third of the filling and averaging work.
         """
         c = self.config
         hr = self._horizon_row
         if hr >= c.height_px:
             return
         size = (c.width_px, c.height_px - hr)
-        if self._luts is None:
+        if self._lut is None:
             cv2.resize(ground, size, dst=out[hr:], interpolation=cv2.INTER_AREA)
             return
         q = cv2.resize(ground, size, interpolation=cv2.INTER_AREA)
-        cv2.merge([cv2.LUT(q, lut) for lut in self._luts], dst=out[hr:])
+        bgra = cv2.LUT(q, self._lut).view(np.uint8).reshape(size[1], size[0], 4)
+        cv2.cvtColor(bgra, cv2.COLOR_BGRA2BGR, dst=out[hr:])
 
     def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:
         """Where each mark's edges appear on the centre line of every image row."""
