@@ -282,7 +282,8 @@ class Road:
         if abs(s - s_hint) > 10.0 or abs(d) > 2.0 * self.width_m:
             s2, d2 = self.to_frenet(x, y)
             return float(s2), float(d2)
-        return float(self.wrap_s(s)), d
+        # the scalar form of wrap_s (same floored modulo as np.mod)
+        return float(s % self._length if self.closed else min(max(s, 0.0), self._length)), float(d)
 
     def heading_error(self, s: float, yaw_rad: float) -> float:
         """Vehicle yaw minus road heading at s, wrapped to (-pi, pi]; positive = pointing left."""

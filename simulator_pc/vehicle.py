@@ -116,13 +116,14 @@ def step_actuator(
     steer_rad: float, target_rad: float, params: VehicleParams, dt_s: float
 ) -> float:
     """One step of the steering actuator: first-order lag, then the rate limit, then the range."""
-    target = float(np.clip(target_rad, -params.max_steer_rad, params.max_steer_rad))
+    # min/max rather than np.clip: the same value, without numpy's per-call cost on scalars
+    target = float(min(max(target_rad, -params.max_steer_rad), params.max_steer_rad))
     if params.steer_tau_s > 0:
         desired = steer_rad + (target - steer_rad) * (1.0 - math.exp(-dt_s / params.steer_tau_s))
     else:
         desired = target
     max_step = params.steer_rate_limit_radps * dt_s
-    return steer_rad + float(np.clip(desired - steer_rad, -max_step, max_step))
+    return steer_rad + float(min(max(desired - steer_rad, -max_step), max_step))
 
 
 def step_kinematics(state: VehicleState, params: VehicleParams, dt_s: float) -> None:
