@@ -455,6 +455,10 @@ class TDerrTrace:
 # Online agent
 
 
+def _distance_then_id(item: tuple[int, float]) -> tuple[float, int]:
+    return item[1], item[0]
+
+
 @dataclass
 class _Pending:
     """The (s, a) whose reward has not arrived yet, with its sharing neighbourhood."""
@@ -548,6 +552,28 @@ class Agent:
         if k == 1 or not neighbours:
             return None, None
         seen: dict[int, float] = {}
+        # the common case (the situation database's own (int, float) pairs) checked cheaply;
+        # anything else goes through the full validation below, with its clear errors
+        try:
+            for sid, dist in neighbours:
+                if type(sid) is not int or sid < 0 or type(dist) is not float or not 0.0 <= dist < math.inf:
+                    raise TypeError
+                if sid not in seen or dist < seen[sid]:
+                    seen[sid] = dist
+        except (TypeError, ValueError):
+            seen = self._checked_neighbours(neighbours)
+        seen.setdefault(state, 0.0)
+        nearest = sorted(seen.items(), key=_distance_then_id)[:k]
+        if all(sid != state for sid, _ in nearest):
+            # the matched situation always takes part: it replaces the farthest neighbour
+            nearest = [*nearest[:-1], (state, seen[state])]
+        ids = np.array([sid for sid, _ in nearest], dtype=np.intp)
+        weights = share_weights(np.array([d for _, d in nearest]), self.config.share_bandwidth)
+        return ids, weights
+
+    def _checked_neighbours(self, neighbours: Sequence[tuple[int, float]]) -> dict[int, float]:
+        """Validate (state, distance) pairs; the nearest distance per state."""
+        seen: dict[int, float] = {}
         for item in neighbours:
             try:
                 sid, dist = item
@@ -559,14 +585,7 @@ class Agent:
             d = float(dist)
             if sid not in seen or d < seen[sid]:
                 seen[sid] = d
-        seen.setdefault(state, 0.0)
-        nearest = sorted(seen.items(), key=lambda kv: (kv[1], kv[0]))[:k]
-        if state not in dict(nearest):
-            # the matched situation always takes part: it replaces the farthest neighbour
-            nearest = [*nearest[:-1], (state, seen[state])]
-        ids = np.array([sid for sid, _ in nearest], dtype=np.intp)
-        weights = share_weights(np.array([d for _, d in nearest]), self.config.share_bandwidth)
-        return ids, weights
+        return seen
 
     def _values(self, state: int, ids: np.ndarray | None, weights: np.ndarray | None) -> np.ndarray:
         if ids is None or weights is None:

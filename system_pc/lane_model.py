@@ -478,15 +478,32 @@ def hough_hypotheses(
 # Lean single-hypothesis versions for the tracking path (a few hundred microseconds a frame)
 
 
+try:  # the LAPACK solver behind np.linalg.solve, without its per-call error-state set-up
+    from numpy.linalg import _umath_linalg as _lapack
+
+    def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
+        """x with a x = b for one small system (NaN, not an exception, if a were singular)."""
+        return np.asarray(_lapack.solve1(a, b, signature="dd->d"))
+except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
+
+    def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
+        return np.asarray(np.linalg.solve(a, b))
+
+
 _LIMITS: dict[int, FloatArray] = {}
 
 
-def _limits(n_params: int) -> FloatArray:
-    """|d|, |psi| and |kappa_j| limits of a parameter vector of length ``n_params`` (cached)."""
+_DAMPING: dict[int, FloatArray] = {}
+
+
+def _limits(n_params: int) -> tuple[FloatArray, FloatArray]:
+    """|d|, |psi| and |kappa_j| limits of a parameter vector of length ``n_params`` and the
+    small diagonal damping of the normal equations (both cached per length)."""
     lim = _LIMITS.get(n_params)
     if lim is None:
         lim = _LIMITS[n_params] = np.concatenate([PARAM_LIMITS_DPSI, np.full(n_params - 2, CURVATURE_LIMIT_1PM)])
-    return lim
+        _DAMPING[n_params] = np.eye(n_params) * 1e-6
+    return lim, _DAMPING[n_params]
 
 
 def fit_single(
@@ -506,11 +523,11 @@ def fit_single(
     p = np.asarray(init, dtype=np.float64).copy()
     n, P = len(x), len(p)
     mu, lam = prior
-    lam_d = lam + np.eye(P) * 1e-6
+    lim, damping = _limits(P)
+    lam_d = lam + damping
     inv_s = 1.0 / sigma_m
     w0 = inv_s * inv_s
     q = (x * x + y * y - offset * offset) / 2.0
-    lim = _limits(P)
     nlim = -lim
     J = np.empty((n, P))
     f = np.zeros(n)
@@ -534,7 +551,7 @@ def fit_single(
         Jw = J * (w0 * rw)[:, None]
         A = Jw.T @ J + lam_d
         b = Jw.T @ f + lam @ (p - mu)
-        p = np.minimum(np.maximum(p - np.linalg.solve(A, b), nlim), lim)
+        p = np.minimum(np.maximum(p - _solve(A, b), nlim), lim)
     return p, f
 
 

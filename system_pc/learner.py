@@ -224,9 +224,11 @@ class Learner:
         obs = res.marks
         ok = obs.valid
         marks_xy = None
-        if ok.any():
-            rows = np.broadcast_to(obs.rows_px[None, :], obs.columns_px.shape)
-            marks_xy = np.column_stack([obs.columns_px[ok], rows[ok] + 0.5])
+        _, ri = np.nonzero(ok)
+        if len(ri):
+            marks_xy = np.empty((len(ri), 2))
+            marks_xy[:, 0] = obs.columns_px[ok]
+            marks_xy[:, 1] = obs.rows_px[ri] + 0.5
         timings = {f"perception_{k}": v * 1e3 for k, v in res.timings_s.items() if k != "total"}
         timings.update({"perception": (t1 - t0) * 1e3, "knn": (t2 - t1) * 1e3, "agent": (t3 - t2) * 1e3})
         return LearnerStep(

@@ -1101,10 +1101,11 @@ class MarkDetector:
         S = np.where(ok, s_row[xb], -1e9)
         if learned:
             assert prob is not None
-            dj = xs + half_w[:, None] - pz[:, :, None]
+            # the change from the prediction, in cells of the temporal table (x / 1.0 == x)
+            change = xs + half_w[:, None] - pz[:, :, None]
             if stats.scale != 1.0:
-                dj = dj / stats.scale
-            dj = np.rint(dj).astype(np.int64) + stats.range
+                change = change / stats.scale
+            dj = np.rint(change).astype(np.int64) + stats.range
             dj = np.minimum(np.maximum(dj, 0), 2 * stats.range)
             score_s = S * prob[self._prob_base + dj]
         else:

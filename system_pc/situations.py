@@ -223,28 +223,38 @@ class SituationDatabase:
         q = self._point(vector)
         if k < 1:
             raise LearningError(f"k must be >= 1, got {k}")
+        return self._query(q, k)
+
+    def _query(self, q: NDArray[np.float64], k: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """`query` for a validated point and k >= 1."""
         self.n_queries += 1
         n = self._n
         if n == 0:
             return np.zeros(0), np.zeros(0, dtype=np.int64)
         k_eff = min(k, n)
-        dists: list[NDArray[np.float64]] = []
-        ids: list[NDArray[np.int64]] = []
-        if self._tree is not None and self._n_indexed > 0:
-            kt = min(k_eff, self._n_indexed)
+        n_indexed = self._n_indexed if self._tree is not None else 0
+        d_tree = i_tree = d_tail = i_tail = None
+        if n_indexed > 0:
+            assert self._tree is not None
+            kt = min(k_eff, n_indexed)
             d, i = self._tree.query(q, k=kt, eps=self.config.eps)
-            dists.append(np.atleast_1d(np.asarray(d, dtype=np.float64)))
-            ids.append(np.atleast_1d(np.asarray(i, dtype=np.int64)))
-        if n > self._n_indexed:
-            tail = self._vectors[self._n_indexed : n]
-            diff = tail - q
+            d_tree = np.atleast_1d(np.asarray(d, dtype=np.float64))
+            i_tree = np.atleast_1d(np.asarray(i, dtype=np.int64))
+        if n > n_indexed:
+            diff = self._vectors[n_indexed:n] - q
             d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
             kk = min(k_eff, len(d))
             part = np.argpartition(d, kk - 1)[:kk] if kk < len(d) else np.arange(len(d))
-            dists.append(d[part])
-            ids.append(part.astype(np.int64) + self._n_indexed)
-        d_all = np.concatenate(dists)
-        i_all = np.concatenate(ids)
+            d_tail = d[part]
+            i_tail = part.astype(np.int64) + n_indexed if n_indexed else part.astype(np.int64)
+        if d_tree is None or i_tree is None:
+            assert d_tail is not None and i_tail is not None
+            d_all, i_all = d_tail, i_tail
+        elif d_tail is None or i_tail is None:
+            d_all, i_all = d_tree, i_tree
+        else:
+            d_all = np.concatenate((d_tree, d_tail))
+            i_all = np.concatenate((i_tree, i_tail))
         order = np.lexsort((i_all, d_all))[:k_eff]
         return d_all[order], i_all[order]
 
@@ -254,7 +264,9 @@ class SituationDatabase:
         With ``grow`` False (evaluation of a learned base) nothing is ever added.
         """
         q = self._point(vector)
-        d, i = self.query(q, k)
+        if k < 1:
+            raise LearningError(f"k must be >= 1, got {k}")
+        d, i = self._query(q, k)
         need_new = len(d) == 0 or d[0] > self.config.new_radius
         if need_new and grow:
             if self.full:
@@ -265,11 +277,12 @@ class SituationDatabase:
                 self.n_capacity_refusals += 1
             else:
                 new = self.add(q)
-                neigh = [(new, 0.0)] + [(int(j), float(x)) for j, x in zip(i, d, strict=True)][: max(k - 1, 0)]
+                neigh = [(new, 0.0), *zip(i.tolist(), d.tolist(), strict=True)][: max(k, 1)]
                 return Match(new, True, neigh, 0.0)
         if len(d) == 0:
             raise LearningError("the situation database is empty and may not grow")
-        return Match(int(i[0]), False, [(int(j), float(x)) for j, x in zip(i, d, strict=True)], float(d[0]))
+        ids, dists = i.tolist(), d.tolist()
+        return Match(ids[0], False, list(zip(ids, dists, strict=True)), dists[0])
 
     def record_action(self, state: int, action: int) -> None:
         """Store the action issued in situation ``state`` (the paper stores ACSDs with their action)."""
