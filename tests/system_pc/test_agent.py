@@ -460,3 +460,19 @@ def test_sarsa_vs_q_learning_on_a_tiny_mdp() -> None:
     assert s_agent.greedy_action(0) == 1  # so it prefers the safe action
     assert s_agent.table.q[1, 0] == pytest.approx(1.0, abs=1e-3)
     assert s_agent.table.q[1, 1] == pytest.approx(-10.0, abs=0.1)  # rarely tried
+
+
+def test_neighbours_of_numpy_types_share_like_python_ones() -> None:
+    # the database hands (int, float) pairs; numpy scalars take the fully validated path
+    plain = Agent(AgentConfig(k_share=3), rng())
+    numpy_typed = Agent(AgentConfig(k_share=3), rng())
+    for step in range(40):
+        reward = None if step == 0 else float(np.sin(step))
+        nb = [(step % 4, 0.0), ((step + 1) % 4, 0.3), ((step + 2) % 4, 0.7)]
+        a1 = plain.act(step % 4, reward, neighbours=nb)
+        a2 = numpy_typed.act(step % 4, reward, neighbours=[(np.int64(s), np.float32(d)) for s, d in nb])
+        assert a1 == a2
+    assert np.allclose(plain.table.q, numpy_typed.table.q)
+    for nb in ([(1, float("inf"))], [(True, 0.1)], [(1, 0.1, 2)]):
+        with pytest.raises(LearningError):
+            plain.act(1, 0.0, neighbours=nb)  # type: ignore[list-item]
