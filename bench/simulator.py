@@ -1,16 +1,26 @@
 """Rendered simulator steps per second (physics + Frenet tracking + camera render).
 
-    python bench/simulator.py [--steps N]
+    python bench/simulator.py [--steps N] [--rounds R] [--cores 1] [--json]
 
 Prints one line per configuration: image size, colour mode, steps/s, and ms per step split into
-physics and render. Runs on one core (the process is single-threaded).
+physics (vehicle, Frenet tracking, timers and the pure-pursuit driver) and render. Pinned to one
+CPU with OpenCV's own threads off unless ``--cores 0``: the target is >= 2,000 steps/s at 320x240
+on one core. Each configuration runs ``--rounds`` times and the fastest round is reported (the
+machine is shared: a slower round measures the other processes, not the simulator); the median
+round's steps/s is printed beside it. Asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import statistics
+import sys
 import time
+from typing import Any
+
+import cv2
 
 from simulator_pc.baseline import PurePursuit
 from simulator_pc.camera import CameraConfig
@@ -19,7 +29,8 @@ from simulator_pc.simulation import Simulation
 from simulator_pc.vehicle import vehicle_preset
 
 
-def run(width: int, height: int, color: str, steps: int) -> dict[str, float | int | str]:
+def run(width: int, height: int, color: str, steps: int) -> dict[str, Any]:
+    """One round: ``steps`` steps of pure pursuit on the twisty course, each rendered."""
     road = builtin_track("twisty")
     params = vehicle_preset("compact")
     sim = Simulation(road, params, CameraConfig(width_px=width, height_px=height, color=color))
@@ -41,16 +52,40 @@ def run(width: int, height: int, color: str, steps: int) -> dict[str, float | in
     }
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=3000)
-    args = ap.parse_args()
-    rows = [run(w, h, c, args.steps) for (w, h) in ((320, 240), (640, 480)) for c in ("bgr", "gray")]
-    print(f"{'size':>8} {'color':>5} {'steps/s':>9} {'physics ms':>11} {'render ms':>10}")
+def best_of(width: int, height: int, color: str, steps: int, rounds: int) -> dict[str, Any]:
+    results = [run(width, height, color, steps) for _ in range(rounds)]
+    best = max(results, key=lambda r: r["steps_per_s"])
+    return {**best, "rounds": rounds, "median_steps_per_s": statistics.median(r["steps_per_s"] for r in results)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--steps", type=int, default=3000, help="steps per round (default 3000)")
+    ap.add_argument("--rounds", type=int, default=3, help="rounds per configuration; the fastest is reported")
+    ap.add_argument("--cores", type=int, default=1, help="pin to this many CPUs (0 = no pinning)")
+    ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    args = ap.parse_args(argv)
+    if args.steps < 1 or args.rounds < 1 or args.cores < 0:
+        print("error: --steps and --rounds must be >= 1, --cores >= 0", file=sys.stderr)
+        return 2
+    if args.cores > 0 and hasattr(os, "sched_setaffinity"):
+        cpus = sorted(os.sched_getaffinity(0))[: args.cores]
+        os.sched_setaffinity(0, set(cpus))
+    cv2.setNumThreads(max(args.cores, 0))
+    rows = [
+        best_of(w, h, c, args.steps, args.rounds) for (w, h) in ((320, 240), (640, 480)) for c in ("bgr", "gray")
+    ]
+    print(f"{args.steps} steps x best of {args.rounds} rounds, {args.cores or 'all'} core(s)")
+    print(f"{'size':>8} {'color':>5} {'steps/s':>9} {'median':>9} {'physics ms':>11} {'render ms':>10}")
     for r in rows:
-        print(f"{r['size']:>8} {r['color']:>5} {r['steps_per_s']:>9} {r['physics_ms']:>11} {r['render_ms']:>10}")
-    print(json.dumps(rows))
+        print(
+            f"{r['size']:>8} {r['color']:>5} {r['steps_per_s']:>9} {r['median_steps_per_s']:>9} "
+            f"{r['physics_ms']:>11} {r['render_ms']:>10}"
+        )
+    if args.json:
+        print(json.dumps(rows))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -42,8 +42,8 @@ _ERODE_PX = 0.5 / _SS
 _NEAR_M = 0.3  # near clipping plane [m]
 _ERODE_FIX = _ERODE_PX * _SS * _SCALE  # the erosion in fixed-point units of the supersampled fill
 # Longest station step along a dash [m]: its chord error on the tightest built-in radius (20 m)
-# is 0.5^2 / (8 * 20) = 1.6 mm, a tenth of a supersampled pixel even 2 m ahead.
-_DASH_STEP_M = 0.5
+# is 0.25^2 / (8 * 20) = 0.4 mm, 0.05 px 2 m ahead (a 0.5 m step already costs 0.2 px there).
+_DASH_STEP_M = 0.25
 
 
 @dataclass(frozen=True)
@@ -143,8 +143,13 @@ class MarkTruth:
 
 
 @dataclass(frozen=True)
-class _Layout:
-    """Index arrays of one frame's rings, flattened into one vertex array (see `Camera._layout`)."""
+class _ClipLayout:
+    """The rings of the clipping path, flattened into one vertex array (`Camera._clip_layout`).
+
+    Rings 0..2 are the asphalt and the two edge lines over the n window stations, rings 3.. the
+    k dashes over m stations each; a ring runs along its d_a side forward and back along its d_b
+    side, so vertex i and vertex 2n-1-i of a ring are across the strip from each other.
+    """
 
     station: NDArray[np.intp]
     """Per vertex: index of its station."""
@@ -164,18 +169,29 @@ class _Layout:
     """+1 at a side's start, -1 at its end: direction of the end's inward move along the side."""
     starts: NDArray[np.intp]
     """First vertex of every ring, then the total vertex count."""
-    padded_station: NDArray[np.intp]
-    """The padded layout of `Camera._polygons_in_front`: every side gets a copy of its first
-    vertex before it and of its last after it, so central differences over the whole array are
-    the right one-sided ones at the side ends. Per padded vertex: index of its station."""
-    padded_dmul: FloatArray
+
+
+@dataclass(frozen=True)
+class _FrontLayout:
+    """The rings of the in-front path (`Camera._front_layout`), with padded sides.
+
+    Every side gets a copy of its first vertex before it and of its last after it, so central
+    differences over the whole vertex array are the right one-sided ones at the side ends.
+    Stations index [window grid | the six strip sides' own first stations | dash stations].
+    """
+
+    station: NDArray[np.intp]
+    """Per padded vertex: index of its station."""
+    dmul: FloatArray
     """Per padded vertex: [1, 1, d, d, 1], turning centreline rows into road-point rows."""
-    padded_end_sign: FloatArray
-    """Per padded vertex, shape (V, 1): ``end_sign`` at the side ends, 0 elsewhere."""
-    padded_real: NDArray[np.intp]
-    """The padded positions of the real vertices, in order."""
-    dash_weights: FloatArray
-    """(2, m): dash stations = [a, b] @ dash_weights, m stations from a to b."""
+    end_sign: FloatArray
+    """Per padded vertex, shape (V, 1): +1 at a side's first vertex, -1 at its last, else 0."""
+    real: NDArray[np.intp]
+    """The padded positions of the real vertices, in ring order."""
+    first: NDArray[np.intp]
+    """The padded positions of the strip sides' first stations (the start edges)."""
+    starts: NDArray[np.intp]
+    """First real vertex of every ring, then the total count."""
 
 
 class Camera:
@@ -200,7 +216,8 @@ class Camera:
             self._colors = {k: luma(getattr(pal, k)) for k in ("sky", "grass", "asphalt", "mark")}
         else:
             self._colors = {k: getattr(pal, k) for k in ("sky", "grass", "asphalt", "mark")}
-        self._layouts: dict[tuple[Any, ...], _Layout] = {}
+        self._layouts: dict[tuple[Any, ...], _ClipLayout | _FrontLayout] = {}
+        self._weights: dict[int, FloatArray] = {}
         self._horizon_row = int(np.clip(math.ceil(c.horizon_v_px), 0, c.height_px))
         # Only the ground (rows from the horizon down) is filled at 2x and downsampled; the sky
         # above is a constant fill. Grey frames are filled with their luma, colour frames with
@@ -224,15 +241,23 @@ class Camera:
         self._ground = np.full(
             ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS), codes["grass"], dtype=np.uint8
         )
+        # Scratch images reused by every render (only the returned frame is new): fresh large
+        # arrays each frame cost page faults that outweigh the drawing at 640x480.
+        ground_rows = c.height_px - self._horizon_row
+        self._ground_buf = np.empty_like(self._ground)
+        self._codes_buf = np.empty((ground_rows, c.width_px), dtype=np.uint8)
+        self._bgra_buf = np.empty((ground_rows, c.width_px), dtype=np.int32)
         # Forward distances (camera heading frame) of the near plane and of the ground seen on
-        # the image's bottom edge: a road cross-section between them is in front of the camera
-        # and out of the picture (see `_nearest_station`).
-        self._near_fwd_m = (_NEAR_M - c.height_m * self._sp) / self._cp + 0.05
+        # the image's bottom edge: a road point between them is in front of the camera and out of
+        # the picture. The in-front path aims at the middle of that band and accepts start
+        # points up to 0.1 m short of the bottom edge (pixels more than the erosion moves them).
+        near_fwd = (_NEAR_M - c.height_m * self._sp) / self._cp
         bottom = float(self.ground_point_of_pixel(np.array([c.cx_px]), np.array([float(c.height_px)]))[0][0])
-        # 0.1 m short of the bottom edge: several pixels, more than the erosion moves the start
-        self._bottom_fwd_m: float | None = bottom - 0.1
-        if not (np.isfinite(bottom) and self._bottom_fwd_m > self._near_fwd_m + 0.3):
-            self._bottom_fwd_m = None
+        self._front_fwd_m: float | None = None
+        self._front_max_z = 0.0
+        if np.isfinite(bottom) and bottom - 0.1 > near_fwd + 0.5:
+            self._front_fwd_m = (near_fwd + bottom - 0.1) / 2.0
+            self._front_max_z = (bottom - 0.1) * self._cp + c.height_m * self._sp
         # Camera ground frame (forward F, left L, 1) -> fill coordinates: camera X = -L,
         # Y = h cos(pitch) - F sin(pitch), Z = F cos(pitch) + h sin(pitch), then X' = s X + u0 Z,
         # Y' = s Y + v0 Z with the fixed-point scale s and the principal point (u0, v0) of the
@@ -301,16 +326,11 @@ class Camera:
         return fwd, left
 
     # -- polygons ---------------------------------------------------------------------------
-    def _layout(self, n: int, k: int, m: int, d_pairs: tuple[tuple[float, float], ...]) -> _Layout:
-        """Vertex layout of one frame's rings (cached: it changes only with the window size).
-
-        Rings 0..2 are the asphalt and the two edge lines over the n window stations; rings
-        3.. are the k dashes over m stations each. A ring runs along its d_a side forward and
-        back along its d_b side.
-        """
-        key = (n, k, m, d_pairs)
+    def _clip_layout(self, n: int, k: int, m: int, d_pairs: tuple[tuple[float, float], ...]) -> _ClipLayout:
+        """Vertex layout of the clipping path (cached: it changes only with the window size)."""
+        key = ("clip", n, k, m, d_pairs)
         cached = self._layouts.get(key)
-        if cached is not None:
+        if isinstance(cached, _ClipLayout):
             return cached
         si, dd, prv, nxt, partner, ring_nxt, ends, esign, starts = [], [], [], [], [], [], [], [], []
         v0 = 0
@@ -330,32 +350,68 @@ class Camera:
             starts.append(v0)
             v0 += 2 * length
         cat = np.concatenate
-        frac = np.linspace(0.0, 1.0, m)
-        station, d_m = cat(si), cat(dd).astype(np.float64)
-        ends_a, esign_a = cat(ends), cat(esign)
-        # padded layout: [first, side..., last] for every side; sides are the ring halves
-        side_starts = ends_a[0::2]
-        side_lengths = ends_a[1::2] - side_starts + 1
-        src_idx = cat([cat([[a], a + np.arange(length), [a + length - 1]]) for a, length in zip(side_starts, side_lengths, strict=True)])
-        real = cat([1 + np.cumsum(np.concatenate([[0], side_lengths[:-1] + 2]))[i] + np.arange(length) for i, length in enumerate(side_lengths)])
-        pad_sign = np.zeros((len(src_idx), 1))
-        pad_sign[real[ends_a], 0] = esign_a  # real vertex r sits at padded position real[r]
-        pad_d = d_m[src_idx]
-        dmul = np.ones((len(src_idx), 5))
-        dmul[:, 2] = pad_d
-        dmul[:, 3] = pad_d
-        layout = _Layout(
-            station=station, d_m=d_m, prv=cat(prv), nxt=cat(nxt),
-            partner=cat(partner), ring_next=cat(ring_nxt), ends=ends_a, end_sign=esign_a,
-            starts=np.array(starts + [v0]), padded_station=station[src_idx], padded_dmul=dmul,
-            padded_end_sign=pad_sign, padded_real=real, dash_weights=np.stack([1.0 - frac, frac]),
+        layout = _ClipLayout(
+            station=cat(si), d_m=cat(dd).astype(np.float64), prv=cat(prv), nxt=cat(nxt),
+            partner=cat(partner), ring_next=cat(ring_nxt), ends=cat(ends), end_sign=cat(esign),
+            starts=np.array(starts + [v0]),
         )
-        if len(self._layouts) > 64:
-            self._layouts.clear()
-        self._layouts[key] = layout
+        self._cache_layout(key, layout)
         return layout
 
-    def _polygons_clipped(self, lay: _Layout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
+    def _front_layout(
+        self, n: int, js: tuple[int, ...], k: int, m: int, d_sides: tuple[float, ...]
+    ) -> _FrontLayout:
+        """Vertex layout of the in-front path (cached by window size and side starts).
+
+        Strip side i (0..5: asphalt left/right, left line left/right, right line left/right)
+        runs from its own first station (index n + i) over the grid stations js[i]..n-1; the
+        second side of every ring is reversed. Dash q's sides both run over its m stations.
+        """
+        key = ("front", n, js, k, m, d_sides)
+        cached = self._layouts.get(key)
+        if isinstance(cached, _FrontLayout):
+            return cached
+        sides: list[tuple[list[int], float]] = []
+        for i in range(6):
+            st = [n + i, *range(js[i], n)]
+            sides.append((st if i % 2 == 0 else st[::-1], d_sides[i]))
+        for q in range(k):
+            st = list(range(n + 6 + q * m, n + 6 + (q + 1) * m))
+            sides.append((st, d_sides[6]))
+            sides.append((st[::-1], d_sides[7]))
+        station: list[int] = []
+        dvals: list[float] = []
+        sign: list[float] = []
+        real: list[int] = []
+        first: list[int] = []
+        starts = [0]
+        for i, (st, d) in enumerate(sides):
+            p0 = len(station)
+            station += [st[0], *st, st[-1]]
+            dvals += [d] * (len(st) + 2)
+            sign += [0.0, 1.0, *([0.0] * (len(st) - 2)), -1.0, 0.0]
+            real += range(p0 + 1, p0 + 1 + len(st))
+            if i < 6:  # the strip's own first station: first on a left side, last on a right one
+                first.append(p0 + 1 if i % 2 == 0 else p0 + len(st))
+            if i % 2 == 1:
+                starts.append(len(real))
+        dmul = np.ones((len(station), 5))
+        dmul[:, 2] = dvals
+        dmul[:, 3] = dvals
+        layout = _FrontLayout(
+            station=np.array(station, dtype=np.intp), dmul=dmul, end_sign=np.array(sign)[:, None],
+            real=np.array(real, dtype=np.intp), first=np.array(first, dtype=np.intp),
+            starts=np.array(starts, dtype=np.intp),
+        )
+        self._cache_layout(key, layout)
+        return layout
+
+    def _cache_layout(self, key: tuple[Any, ...], layout: _ClipLayout | _FrontLayout) -> None:
+        if len(self._layouts) > 256:
+            self._layouts.clear()
+        self._layouts[key] = layout
+
+    def _polygons_clipped(self, lay: _ClipLayout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
         """Erode, clip against the near plane, project and convert the rings to fixed point.
 
         The general path, for any pose; ``xyz`` are the vertices in fill coordinates (see
@@ -397,14 +453,14 @@ class Camera:
             bounds = np.concatenate([[0], np.cumsum(counts)])
         return self._split(p[:, :2] / p[:, 2:3], bounds)
 
-    def _polygons_in_front(self, lay: _Layout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
+    def _polygons_in_front(self, lay: _FrontLayout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
         """The same as `_polygons_clipped` for rings wholly in front of the near plane.
 
-        ``xyz`` are the padded vertices (see `_Layout.padded_station`). Nothing to clip, so the
-        erosion is done on the projected vertices. A ground region in front of the camera
-        projects with its orientation kept, and every ring runs along its left side forward: in
-        the image each ring turns the same way and its inside lies on the left of the direction
-        of travel, so no per-vertex test of the inward side is needed.
+        ``xyz`` are the padded vertices. Nothing to clip, so the erosion is done on the
+        projected vertices. A ground region in front of the camera projects with its orientation
+        kept, and every ring runs along its left side forward: in the image each ring turns the
+        same way and its inside lies on the left of the direction of travel, so no per-vertex
+        test of the inward side is needed.
         """
         p = xyz[:, :2] / xyz[:, 2:3]
         t = np.empty_like(p)
@@ -413,9 +469,9 @@ class Camera:
         t *= (_ERODE_FIX / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12))[:, None]
         p[:, 0] -= t[:, 1]
         p[:, 1] += t[:, 0]
-        t *= lay.padded_end_sign
+        t *= lay.end_sign
         p += t
-        return self._split(p[lay.padded_real], lay.starts)
+        return self._split(p[lay.real], lay.starts)
 
     def _split(self, uv_px: FloatArray, bounds: NDArray[np.intp]) -> list[NDArray[np.int32] | None]:
         """Fixed-point polygons from projected vertices (clamped far outside the image)."""
@@ -425,33 +481,30 @@ class Camera:
         b = bounds.tolist()
         return [pts[b[r] : b[r + 1]] if b[r + 1] - b[r] >= 3 else None for r in range(len(b) - 1)]
 
-    def _nearest_station(self, road: Road, px: float, py: float, yaw: float, s_hint: float) -> float | None:
-        """A station whose road cross-section lies between the near plane and the bottom row.
+    def _nearest_station(
+        self, road: Road, px: float, py: float, yaw: float, s_hint: float
+    ) -> tuple[float, float] | None:
+        """A station whose centreline point lies between the near plane and the bottom row.
 
-        Starting the road there, every vertex is in front of the camera and the start edge is out
-        of the picture, so nothing needs clipping (`_polygons_in_front`). Newton steps on the
-        forward distance of the centreline; None when the camera cannot see the road that way
-        (a steep camera that sees the ground below the near plane, the road across the view).
+        Returns it with tan(road heading - camera heading), or None when the camera cannot see
+        the road that way (a steep camera that sees the ground below the near plane, the road
+        across the view). Newton steps on the forward distance towards the middle of the band.
         """
-        top = self._bottom_fwd_m
-        if top is None:
+        if self._front_fwd_m is None:
             return None
-        h = road.half_width_m
+        target = self._front_fwd_m
         cyaw, syaw = math.cos(yaw), math.sin(yaw)
         s = s_hint
-        for _ in range(3):
+        for _ in range(4):
             x, y, th = road.centreline_at(s)
             g = math.cos(th - yaw)  # d(forward)/ds
-            if g < 0.5:
+            if g < 0.3:
                 return None
-            spread = h * math.sqrt(max(0.0, 1.0 - g * g))  # forward extent of the half-width
-            fwd = (x - px) * cyaw + (y - py) * syaw
-            lo, hi = self._near_fwd_m + spread, top - spread
-            if lo <= fwd <= hi:
-                return s
-            if lo > hi:
-                return None
-            s += (max(lo, hi - 0.1) - fwd) / g
+            err = target - ((x - px) * cyaw + (y - py) * syaw)
+            if abs(err) < 0.1:
+                # far from the foot point: the camera is off the road; keep the clipped window
+                return (s, math.sin(th - yaw) / g) if abs(s - s_hint) < 10.0 else None
+            s += err / g
         return None
 
     def _fill_matrix(self, px: float, py: float, yaw: float) -> FloatArray:
@@ -478,6 +531,7 @@ class Camera:
         """The camera image for a vehicle pose (rear axle at x, y heading yaw): a new array.
 
         ``s_hint`` is the station of the camera's foot point when the caller already knows it.
+        Not for concurrent use from several threads (scratch buffers are shared).
         """
         c = self.config
         px, py, yaw = self.camera_pose(x_m, y_m, yaw_rad)
@@ -486,14 +540,14 @@ class Camera:
         out = np.empty(c.shape, dtype=np.uint8)
         hr = self._horizon_row
         out[:hr] = self._sky_value
-        s_near = self._nearest_station(road, px, py, yaw, s_hint)
-        polys = self._scene(road, px, py, yaw, s_hint, s_near)
-        if polys is None:  # the road comes back behind the camera: clip it after all
-            polys = self._scene(road, px, py, yaw, s_hint, None)
+        polys = self._scene_in_front(road, px, py, yaw, s_hint)
+        if polys is None:
+            polys = self._scene_clipped(road, px, py, yaw, s_hint)
         if not polys:
             out[hr:] = self._grass_value
             return out
-        ground = self._ground.copy()
+        ground = self._ground_buf
+        np.copyto(ground, self._ground)
         if polys[0] is not None:
             cv2.fillPoly(ground, [polys[0]], self._code_asphalt, lineType=cv2.LINE_8, shift=_SHIFT)
         marks = [p for p in polys[1:] if p is not None]
@@ -502,29 +556,13 @@ class Camera:
         self._compose(ground, out)
         return out
 
-    def _scene(
-        self, road: Road, px: float, py: float, yaw: float, s_hint: float, s_near: float | None
-    ) -> list[NDArray[np.int32] | None] | None:
-        """Fixed-point polygons of the asphalt, the edge lines and the dashes in view.
-
-        With ``s_near`` (see `_nearest_station`) the road starts there and must lie wholly in
-        front of the camera (else None); without it the road starts a few metres behind the
-        camera and is clipped. An empty list when no road is in view.
-        """
-        if s_near is None:
-            s = s_hint + self._offsets
-        else:  # from s_near on: the first station further than 0.25 m beyond it is moved there
-            s = s_hint + self._offsets[max(bisect.bisect_right(self._offsets_list, s_near - s_hint + 0.25) - 1, 0) :]
-            s[0] = s_near
-        if not road.closed:
-            s = s[(s >= 0.0) & (s <= road.length_m)]
-        n = len(s)
-        if n < 2:
-            return []
-        s_lo, s_hi = float(s[0]), float(s[-1])
+    @staticmethod
+    def _dashes(road: Road, s_lo: float, s_hi: float) -> tuple[list[tuple[float, float]], int]:
+        """The dashes [a, b) = [j * period, j * period + dash) cut to [s_lo, s_hi], and the
+        number of stations each is sampled with (every _DASH_STEP_M at most: straight to far
+        below a pixel on curves)."""
         spec = road.mark_spec
         period, dash = spec.period_m, spec.dash_m
-        # dashes [a, b) = [j * period, j * period + dash) cut to the window
         dashes = []
         j = math.floor(s_lo / period)
         while j * period < s_hi:
@@ -532,32 +570,91 @@ class Camera:
             if b > a:
                 dashes.append((a, b))
             j += 1
-        k = len(dashes)
+        return dashes, min(max(2, math.ceil(dash / _DASH_STEP_M) + 1), 64)
+
+    @staticmethod
+    def _rows(road: Road, s: FloatArray) -> FloatArray:
+        """Centreline rows [x, y, cos theta, sin theta, 1] at stations s, linearly interpolated."""
+        u = (np.mod(s, road.length_m) if road.closed else s) * (1.0 / road.ds_m)
+        i = u.astype(np.intp)
+        np.minimum(i, len(road.s) - 2, out=i)
+        rows: FloatArray = road.centreline_table[i] + (u - i)[:, None] * road.centreline_steps[i]
+        return rows
+
+    def _scene_in_front(
+        self, road: Road, px: float, py: float, yaw: float, s_hint: float
+    ) -> list[NDArray[np.int32] | None] | None:
+        """Polygons of the road started just below the picture, where nothing needs clipping.
+
+        Every strip side starts at its own station whose point lies between the near plane and
+        the ground seen on the bottom row: each start edge is then out of the picture and every
+        vertex in front of the camera. None when that does not hold (then `_scene_clipped`).
+        """
+        start = self._nearest_station(road, px, py, yaw, s_hint)
+        if start is None:
+            return None
+        s_c, tan_e = start
+        grid = s_hint + self._offsets
+        n = len(grid)
+        h = road.half_width_m
+        left, centre, right = road.marks
+        d_sides = (
+            h, -h, left.left_edge_d_m, left.right_edge_d_m, right.left_edge_d_m, right.right_edge_d_m,
+            centre.left_edge_d_m, centre.right_edge_d_m,
+        )
+        # first order: the point at offset d has the centre point's forward distance d tan(e) on
+        firsts = [s_c + d * tan_e for d in d_sides[:6]]
+        if not road.closed and (min(firsts) < 0.0 or float(grid[-1]) > road.length_m):
+            return None  # an end of an open road is in view
+        js = tuple(bisect.bisect_right(self._offsets_list, f - s_hint + 0.25) for f in firsts)
+        if max(js) >= n - 1:
+            return None
+        dashes, m = self._dashes(road, s_c, float(grid[-1]))
+        lay = self._front_layout(n, js, len(dashes), m, d_sides)
+        parts = [grid, np.array(firsts)]
+        if dashes:
+            parts.append((np.array(dashes) @ self._dash_weights(m)).ravel())
+        rows = self._rows(road, np.concatenate(parts))
+        xyz = (rows[lay.station] * lay.dmul) @ self._fill_matrix(px, py, yaw)
+        z = xyz[:, 2]
+        if z.min() < _NEAR_M or z[lay.first].max() > self._front_max_z:
+            return None
+        return self._polygons_in_front(lay, xyz)
+
+    def _scene_clipped(
+        self, road: Road, px: float, py: float, yaw: float, s_hint: float
+    ) -> list[NDArray[np.int32] | None]:
+        """Polygons of the road from a few metres behind the camera on, clipped: any pose.
+
+        An empty list when no road is in view.
+        """
+        s = s_hint + self._offsets
+        if not road.closed:
+            s = s[(s >= 0.0) & (s <= road.length_m)]
+        n = len(s)
+        if n < 2:
+            return []
+        dashes, m = self._dashes(road, float(s[0]), float(s[-1]))
         h = road.half_width_m
         left, centre, right = road.marks
         pairs = (
             (h, -h), (left.left_edge_d_m, left.right_edge_d_m),
             (right.left_edge_d_m, right.right_edge_d_m), (centre.left_edge_d_m, centre.right_edge_d_m),
         )
-        # a dash is sampled every _DASH_STEP_M at most: straight to far below a pixel on curves
-        m = min(max(2, math.ceil(dash / _DASH_STEP_M) + 1), 64)
-        lay = self._layout(n, k, m, pairs)
-        if k:
-            s = np.concatenate([s, (np.array(dashes) @ lay.dash_weights).ravel()])
-        # centreline rows [x, y, cos, sin, 1] at every station, linearly interpolated
-        u = (np.mod(s, road.length_m) if road.closed else s) * (1.0 / road.ds_m)
-        i = u.astype(np.intp)
-        np.minimum(i, len(road.s) - 2, out=i)
-        rows = road.centreline_table[i] + (u - i)[:, None] * road.centreline_steps[i]
-        fill = self._fill_matrix(px, py, yaw)
-        if s_near is None:
-            q = rows[lay.station]
-            q[:, 2:4] *= lay.d_m[:, None]
-            return self._polygons_clipped(lay, q @ fill)
-        xyz = (rows[lay.padded_station] * lay.padded_dmul) @ fill
-        if xyz[:, 2].min() < _NEAR_M:
-            return None
-        return self._polygons_in_front(lay, xyz)
+        lay = self._clip_layout(n, len(dashes), m, pairs)
+        if dashes:
+            s = np.concatenate([s, (np.array(dashes) @ self._dash_weights(m)).ravel()])
+        q = self._rows(road, s)[lay.station]
+        q[:, 2:4] *= lay.d_m[:, None]
+        return self._polygons_clipped(lay, q @ self._fill_matrix(px, py, yaw))
+
+    def _dash_weights(self, m: int) -> FloatArray:
+        """(2, m): [a, b] @ weights = m stations evenly from a to b."""
+        w = self._weights.get(m)
+        if w is None:
+            frac = np.linspace(0.0, 1.0, m)
+            w = self._weights[m] = np.stack([1.0 - frac, frac])
+        return w
 
     def _compose(self, ground: NDArray[np.uint8], out: NDArray[np.uint8]) -> None:
         """Area-average the supersampled ground into the rows below the horizon of ``out``.
@@ -575,8 +672,8 @@ class Camera:
         if self._lut is None:
             cv2.resize(ground, size, dst=out[hr:], interpolation=cv2.INTER_AREA)
             return
-        q = cv2.resize(ground, size, interpolation=cv2.INTER_AREA)
-        bgra = cv2.LUT(q, self._lut).view(np.uint8).reshape(size[1], size[0], 4)
+        q = cv2.resize(ground, size, dst=self._codes_buf, interpolation=cv2.INTER_AREA)
+        bgra = cv2.LUT(q, self._lut, dst=self._bgra_buf).view(np.uint8).reshape(size[1], size[0], 4)
         cv2.cvtColor(bgra, cv2.COLOR_BGRA2BGR, dst=out[hr:])
 
     def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:

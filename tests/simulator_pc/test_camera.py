@@ -82,7 +82,10 @@ def _edges_in_row(profile: np.ndarray, lo: float, hi: float, dark: float, bright
     return rise, fall
 
 
-@pytest.mark.parametrize(("track", "s", "d", "dyaw"), [("gentle", 40.0, 0.0, 0.0), ("twisty", 150.0, 0.8, 0.05), ("mixed", 300.0, -1.0, -0.04)])
+@pytest.mark.parametrize(
+    ("track", "s", "d", "dyaw"),
+    [("gentle", 40.0, 0.0, 0.0), ("twisty", 150.0, 0.8, 0.05), ("mixed", 300.0, -1.0, -0.04), ("twisty", 60.0, -0.5, 0.45)],
+)
 def test_rendered_mark_edges_within_one_pixel_of_ground_truth(track: str, s: float, d: float, dyaw: float) -> None:
     road = builtin_track(track)
     cfg = CameraConfig(color="gray")
@@ -150,3 +153,46 @@ def test_camera_far_off_the_road_renders_without_error() -> None:
 def test_impossible_cameras_raise(kw: dict[str, object]) -> None:
     with pytest.raises(CameraConfigError):
         CameraConfig(**kw)  # type: ignore[arg-type]
+
+
+POSES = [("gentle", 40.0, 0.0, 0.0), ("twisty", 150.0, 0.8, 0.05), ("mixed", 300.0, -1.0, -0.04), ("twisty", 60.0, -0.5, 0.45)]
+
+
+@pytest.mark.parametrize("color", ["gray", "bgr"])
+def test_unclipped_and_clipped_renders_agree(color: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Driving poses render without clipping; the general clipping path draws the same scene."""
+    cams = Camera(CameraConfig(color=color)), Camera(CameraConfig(color=color))
+    seen = []
+    original = Camera._scene_in_front
+
+    def spy(self: Camera, *args: object) -> object:
+        polys = original(self, *args)  # type: ignore[arg-type]
+        seen.append(polys is not None)
+        return polys
+
+    monkeypatch.setattr(Camera, "_scene_in_front", spy)
+    monkeypatch.setattr(cams[1], "_nearest_station", lambda *args: None)
+    for track, s, d, dyaw in POSES:
+        road = builtin_track(track)
+        x, y = road.to_world(s, d)
+        yaw = float(road.heading_at(s)) + dyaw
+        fast, clipped = (cam.render(road, float(x), float(y), yaw).astype(int) for cam in cams)
+        diff = np.abs(fast - clipped)
+        # the two paths sample the start of the road differently, so single supersamples
+        # along an edge may flip: a handful of pixels, never a shifted or missing region
+        assert np.count_nonzero(diff) < 0.005 * diff.size
+        assert diff.mean() < 0.2
+    assert seen == [True, False] * len(POSES)  # the first camera never fell back to clipping
+
+
+def test_every_render_returns_a_new_frame() -> None:
+    cam = Camera()
+    road = builtin_track("twisty")
+    x, y = road.to_world(100.0, 0.0)
+    first = cam.render(road, float(x), float(y), float(road.heading_at(100.0)))
+    kept = first.copy()
+    x2, y2 = road.to_world(130.0, 1.0)
+    second = cam.render(road, float(x2), float(y2), float(road.heading_at(130.0)))
+    assert not np.shares_memory(first, second)
+    np.testing.assert_array_equal(first, kept)  # a later render does not overwrite an earlier frame
+    assert not np.array_equal(first, second)
