@@ -97,6 +97,38 @@ class ConverterBoxConfig:
 # --------------------------------------------------------------------------- the server
 
 
+class _Clients(list[Any]):
+    """python-can-remote's list of client protocols, also indexed by their socket so that
+    the hub can clean up after a connection however it ended."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._lock = threading.Lock()
+        self._by_socket: dict[Any, Any] = {}
+
+    def append(self, protocol: Any) -> None:
+        with self._lock:
+            super().append(protocol)
+            self._by_socket[getattr(protocol._ws, "socket", None)] = protocol
+
+    def remove(self, protocol: Any) -> None:
+        with self._lock, contextlib.suppress(ValueError):
+            super().remove(protocol)
+
+    def take(self, sock: Any) -> Any:
+        """Forget and return the protocol served on ``sock`` (None if there is none)."""
+        with self._lock:
+            protocol = self._by_socket.pop(sock, None)
+            if protocol is not None:
+                with contextlib.suppress(ValueError):
+                    super().remove(protocol)
+            return protocol
+
+    def buses_open(self) -> int:
+        with self._lock:
+            return sum(1 for p in self._by_socket.values() if not getattr(getattr(p, "bus", None), "_is_shutdown", True))
+
+
 class _HubServer(RemoteServer):
     """RemoteServer that tracks its connections so that shutdown can close every one.
 
@@ -113,7 +145,9 @@ class _HubServer(RemoteServer):
         self.connections_total = 0
         self.client_errors = 0
         self.clients_peak = 0
+        self.clients_released = 0
         super().__init__(host, port, **config)
+        self.clients: _Clients = _Clients()
 
     def process_request(self, request: socket.socket, client_address: Any) -> None:
         thread = threading.Thread(
@@ -134,7 +168,38 @@ class _HubServer(RemoteServer):
         finally:
             with self._conn_lock:
                 self._conns.pop(request, None)
+            self._release_protocols(request, client_address)
             self.shutdown_request(request)
+
+    def _release_protocols(self, request: socket.socket, client_address: Any) -> None:
+        """Shut down the hub-side bus of a connection that ended, however it ended.
+
+        python-can-remote shuts a client's virtual bus down from the client's sender thread
+        when the connection closes cleanly. A client that dies (SIGKILL, cable pulled) often
+        kills that thread with a broken pipe first: its virtual bus then stays on the hub
+        channel, queueing every frame, unbounded, for as long as the hub runs (and the client
+        may stay in ``clients``). Here the connection's protocol is always stopped, its sender
+        thread joined (bounded), its bus shut down (idempotent) and the protocol forgotten.
+        """
+        protocol = self.clients.take(request)
+        if protocol is None:
+            return
+        protocol.running = False
+        sender = getattr(protocol, "_send_thread", None)
+        if isinstance(sender, threading.Thread) and sender.is_alive():
+            sender.join(1.0)
+        bus = getattr(protocol, "bus", None)
+        leaked = bus is not None and not getattr(bus, "_is_shutdown", True)
+        if bus is not None:
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+        if leaked:
+            self.clients_released += 1
+            print(f"converter-box released a client that ended without closing: {client_address}", flush=True)
+
+    def client_buses_open(self) -> int:
+        """Hub-side buses of connected clients that are still open."""
+        return self.clients.buses_open()
 
     def close_connections(self, timeout_s: float) -> None:
         """Send a WebSocket close to each client, cut every socket, join handlers (bounded)."""
@@ -288,6 +353,7 @@ class ConverterBox:
         self.port = config.port
         self._started_at = 0.0
         self._server_closed = False
+        self.clients_at_stop = 0
 
     @property
     def url(self) -> str:
@@ -353,6 +419,10 @@ class ConverterBox:
         """Stop everything (idempotent) and return the summary."""
         uptime = time.monotonic() - self._started_at if self._started_at else 0.0
         self._shutdown_parts()
+        from can.interfaces import virtual
+
+        with virtual.channels_lock:
+            buses_left = len(virtual.channels.get(HUB_CHANNEL, ()))
         log = self._logger
         server = self._server
         bridge = self._bridge
@@ -370,6 +440,9 @@ class ConverterBox:
             "connections": server.connections_total if server else 0,
             "clients_peak": server.clients_peak if server else 0,
             "client_errors": server.client_errors if server else 0,
+            "clients_released": server.clients_released if server else 0,
+            "clients_at_stop": self.clients_at_stop,
+            "hub_buses_after_stop": buses_left,
             "socketcan": self.config.socketcan,
             "bridged_to_socketcan": bridge.to_external if bridge else 0,
             "bridged_from_socketcan": bridge.from_external if bridge else 0,
@@ -384,6 +457,7 @@ class ConverterBox:
             self._server_thread = None
         if self._server is not None and not self._server_closed:
             self._server_closed = True
+            self.clients_at_stop = self._server.client_buses_open()
             self._server.close_connections(_CLOSE_WAIT_S)
             self._server.server_close()
         if self._bridge is not None:

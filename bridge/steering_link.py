@@ -300,8 +300,18 @@ class SteeringReceiver(_Endpoint):
 
         Returns the number of steering commands the EPS accepted.
         """
+        return self.feed(self.receive(timeout_s, max_frames))
+
+    def receive(self, timeout_s: float = 0.0, max_frames: int | None = None) -> list[can.Message]:
+        """Wait up to ``timeout_s`` for a first frame and take every queued one, without
+        touching the EPS: a CAN thread waits here without holding the EPS's lock, wakes the
+        moment a frame arrives, and then hands the frames to `feed` under the lock."""
+        return self._drain(timeout_s, max_frames)
+
+    def feed(self, frames: list[can.Message]) -> int:
+        """Give received frames to the EPS's checks; returns the commands it accepted."""
         accepted = 0
-        for frame in self._drain(timeout_s, max_frames):
+        for frame in frames:
             result = self._codec.check(frame)
             if isinstance(result, Rejection):
                 self.eps.on_rejection(result)

@@ -41,6 +41,9 @@ from simulator_pc.road import BUILTIN_TRACKS, resolve_track
 from simulator_pc.simulation import SimConfig, Simulation
 from simulator_pc.vehicle import PRESETS, vehicle_preset
 
+CAN_WAIT_S = 0.005
+"""Real-time mode: the CAN thread's longest wait for a frame [s]; the EPS watchdog (100 ms)
+is evaluated at least this often when no frame comes."""
 
 @dataclass(frozen=True)
 class SimulatorPcConfig:
@@ -249,12 +252,18 @@ class SimulatorPc:
         return self.summary(wall)
 
     def _can_loop(self, receiver: Any) -> None:
-        """Real-time mode: poll STEERING_CMD every few ms, feed the EPS, watch its watchdog."""
+        """Real-time mode: wait for STEERING_CMD, feed the EPS, watch its watchdog.
+
+        The wait blocks on the bus (outside the EPS lock) and wakes the moment a frame
+        arrives, so a command is applied without a polling delay; it returns at the latest
+        after `CAN_WAIT_S`, so the watchdog is evaluated at least that often without traffic.
+        """
         while not self._stop_event.is_set() and not self.stop_requested:
             try:
+                frames = receiver.receive(CAN_WAIT_S)
                 with self._eps_lock:
                     before = self.eps.last_frame_seq
-                    accepted = receiver.poll(0.0)
+                    accepted = receiver.feed(frames)
                     if accepted:
                         self._last_command_wall = time.monotonic()
                     seq, t_pub = self._published
@@ -264,7 +273,6 @@ class SimulatorPc:
             except Exception as exc:  # a lost bus: reported, the watchdog then steers neutral
                 print(f"simulator-pc can error: {exc}", file=sys.stderr, flush=True)
                 self._stop_event.wait(0.1)
-            self._stop_event.wait(0.002)
 
     def _watch_fault(self) -> None:
         """Report watchdog trips and recoveries as they happen (stdout line + summary)."""

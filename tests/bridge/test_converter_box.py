@@ -363,3 +363,38 @@ def test_bridge_copies_both_ways_and_reports_a_lost_device() -> None:
         bridge.stop()
         device_side.shutdown()
         hub_side.shutdown()
+
+
+VICTIM = """
+import sys, can
+bus = can.Bus(interface="remote", channel=sys.argv[1])
+print("victim ready", flush=True)
+sys.stdin.read()  # never reads the bus: the frames the hub forwards pile up unread
+"""
+
+
+N_TRAFFIC = 2000
+
+
+def test_a_client_killed_mid_traffic_leaves_no_bus_behind_in_the_hub(procs: list[Proc]) -> None:
+    box, url = start_box(procs, "--port", "0")
+    victim = Proc([sys.executable, "-c", VICTIM, url])
+    procs.append(victim)
+    victim.wait_line(lambda s: s == "victim ready")
+    with SteeringSender.open(CanBusConfig("remote", url)) as tx, can.Bus(interface="remote", channel=url) as watcher:
+        for seq in range(N_TRAFFIC):  # traffic towards the victim while it dies
+            tx.send(5, seq)
+            if seq == 100:
+                victim.popen.kill()
+                victim.popen.wait()
+        tx.send(4, N_TRAFFIC)  # the hub still forwards after the death
+        got = [watcher.recv(TIMEOUT_S) for _ in range(N_TRAFFIC + 1)]
+        assert all(m is not None for m in got)
+    box.popen.send_signal(signal.SIGTERM)
+    code, lines, err = box.finish()
+    assert code == 0, err
+    summary = json.loads(lines[-1])
+    assert summary["frames"] == N_TRAFFIC + 1 and summary["connections"] == 3
+    # every client's hub-side bus was shut down; python-can warns about any that was not
+    assert summary["hub_buses_after_stop"] == 0, summary
+    assert "not properly shut down" not in err, err
