@@ -8,9 +8,17 @@ the image centre.
 
 Rendering is polygon based: every painted region (the asphalt, both edge lines, each dash of the
 centre line) is a strip between two lateral offsets over a station interval. The strip is sampled
-in world space, transformed into the camera, clipped against a near plane (exact, in 3-D, so
-straight edges stay straight), projected, filled by OpenCV at twice the resolution with
-sub-pixel vertices and area-averaged down (anti-aliasing by supersampling). That keeps one 320x240 frame well under a millisecond.
+in world space, transformed into the camera, projected, filled by OpenCV at twice the resolution
+with sub-pixel vertices and area-averaged down (anti-aliasing by supersampling). Colour frames are
+filled with class codes and mapped to colours after the averaging (one channel instead of three).
+
+The simulator renders every step, so the hot path avoids per-frame Python work: all strips are
+one flat batch of vertices (index layouts cached), road points come from one matrix product, and
+in the usual case nothing is clipped: every strip side starts at a station just below the picture
+and in front of the camera, so the start edges are out of view (`Camera._scene_in_front`). Any
+other pose (off the road, looking back, a camera that sees the ground below its near plane) takes
+the general path that clips against a near plane, exactly in 3-D so straight edges stay straight
+(`Camera._scene_clipped`). A 320x240 frame takes about 0.15 ms (bench/simulator.py).
 
 The ground-truth projection intersects the same projected mark edges with the centre line of
 every image row; perception is tested against it.
