@@ -24,7 +24,8 @@ def test_check_env_passes() -> None:
 def test_spaces_and_info() -> None:
     env = RoadEnv(camera={"color": "gray", "width_px": 160, "height_px": 120})
     obs, info = env.reset(seed=3)
-    assert obs.shape == (120, 160) and env.action_space.n == 11
+    assert obs.shape == (120, 160)
+    assert isinstance(env.action_space, gym.spaces.Discrete) and env.action_space.n == 11
     for key in ("lateral_offset_m", "heading_error_rad", "s_m", "lap_time_s", "section"):
         assert key in info
 
@@ -74,10 +75,11 @@ def test_section_timer_and_lap_timer() -> None:
     v = PRESETS["compact"]
     sim = Simulation(road, v, config=SimConfig(section_length_m=60.0))
     pp = PurePursuit()
-    sections = []
+    sections: list[float] = []
     while sim.lap < 1:
         tel = sim.step(pp.steer_rad(road, v, sim.vehicle.state, sim.s_m))
         if tel.section_completed:
+            assert tel.last_section_time_s is not None
             sections.append(tel.last_section_time_s)
     # 60 m at 12 m/s with a centred vehicle takes about 5 s per section
     assert len(sections) == int(road.length_m // 60.0)
