@@ -280,7 +280,9 @@ class SimulatorPc:
         if faulted and not self._faulted_seen:
             age_ms = (time.monotonic() - self._last_command_wall) * 1e3 if self._last_command_wall else None
             self.watchdog_events.append({"frame": self.frames, "since_last_command_ms": None if age_ms is None else round(age_ms, 1)})
-            print(f"simulator-pc eps fault: no valid steering command for {age_ms:.0f} ms, steering to neutral" if age_ms is not None else "simulator-pc eps fault: steering to neutral", flush=True)
+            what = f"no valid steering command for {age_ms:.0f} ms, steering to neutral" if age_ms is not None else "steering to neutral"
+            # `at` is CLOCK_MONOTONIC, the same clock in every process of the host
+            print(f"simulator-pc eps fault: {what} (at {time.monotonic():.3f} s)", flush=True)
         elif not faulted and self._faulted_seen:
             print("simulator-pc eps recovered: valid steering commands again", flush=True)
         self._faulted_seen = faulted

@@ -7,6 +7,7 @@ Every process is started with the commands `rlsteer loop` and docker compose use
 from __future__ import annotations
 
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -15,9 +16,10 @@ import cantools
 import pytest
 
 from bridge.can_bus import free_port
+from bridge.can_codec import STEERING_CMD_ID
 from bridge.runlog import read_back, verify
 from system_pc.knowledge import load_knowledge
-from system_pc.launcher import ManagedProcess
+from system_pc.launcher import LaunchError, ManagedProcess
 from system_pc.loop import LoopConfig, commands, run_loop
 
 pytestmark = pytest.mark.integration
@@ -96,23 +98,38 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     assert esys["situations"] == system["situations"]  # and met no situation it did not know
 
 
-@pytest.mark.xfail(
-    reason=(
-        "known flake, open: in about half of the full-suite runs the simulator prints no watchdog fault "
-        "within 10 s of the System-PC's SIGKILL (it passes in isolation); root cause not found yet"
-    ),
-    strict=False,
-)
+def _fault_after(sim: ManagedProcess, t0: float, can_log: Path) -> str:
+    """The simulator's first watchdog-fault line stamped after ``t0`` (CLOCK_MONOTONIC); an
+    earlier one (a stall before the kill) does not count. Fails with what the simulator said
+    and the last STEERING_CMD frames the hub logged."""
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        try:
+            line = sim.wait_for_line("simulator-pc eps fault", max(0.01, deadline - time.monotonic()))
+        except LaunchError:
+            break
+        if float(line.rsplit("(at ", 1)[1].split(" s)")[0]) >= t0:
+            return line
+    try:
+        steering: object = [m.timestamp for m in can.LogReader(str(can_log)) if m.arbitration_id == STEERING_CMD_ID]
+    except Exception as exc:  # the hub is still writing it
+        steering = [f"unreadable: {exc}"]
+    pytest.fail(
+        f"no watchdog fault after the kill; simulator said: {list(sim.lines)[-15:]}; "
+        f"last STEERING_CMD log stamps: {steering[-3:] if isinstance(steering, list) else steering}"
+    )
+
+
 def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(loop_factory: type[Loop]) -> None:
     lp = loop_factory(mode="realtime")
     lp.start("converter-box")
     sim = lp.start("simulator-pc", ("--fps", "50"))
     system = lp.start("system-pc", ("--checkpoint-every", "100", "--progress-every", "50", "--max-actions", "0"))
     system.wait_for_line("progress 350", 60.0)  # three checkpoints written by now
-    sim.skip_pending()  # only a fault after the kill counts (a stall earlier may trip it too)
     system.kill()  # SIGKILL: no goodbye, no final checkpoint
-    fault = sim.wait_for_line("simulator-pc eps fault", 10.0)
-    # the watchdog (100 ms) trips within one polling interval of its deadline
+    t_kill = time.monotonic()  # CLOCK_MONOTONIC, as the simulator's `at` stamps
+    fault = _fault_after(sim, t_kill - 0.2, lp.cfg.run_dir / "can.log")
+    # the watchdog (100 ms) trips within one evaluation interval of its deadline
     ms = float(fault.split("for ")[1].split(" ms")[0])
     assert 95.0 <= ms <= 160.0, fault
     kb = lp.cfg.run_dir / "knowledge.db"
