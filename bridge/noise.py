@@ -205,6 +205,22 @@ _ALL_EFFECTS = Effect(0)
 for _e in Effect:
     _ALL_EFFECTS |= _e
 
+# The effect bits as plain ints, for the per-frame bookkeeping of `AnalogLink.apply`.
+_LUMA_BANDLIMIT = int(Effect.LUMA_BANDLIMIT)
+_CHROMA_BLEED = int(Effect.CHROMA_BLEED)
+_NOISE = int(Effect.NOISE)
+_LINE_JITTER = int(Effect.LINE_JITTER)
+_DROPOUT = int(Effect.DROPOUT)
+_TEAR = int(Effect.TEAR)
+_INTERLACE = int(Effect.INTERLACE)
+_DRIFT = int(Effect.DRIFT)
+_FLICKER = int(Effect.FLICKER)
+_VIGNETTE = int(Effect.VIGNETTE)
+_PERSPECTIVE = int(Effect.PERSPECTIVE)
+_OPTICAL_BLUR = int(Effect.OPTICAL_BLUR)
+_MOIRE = int(Effect.MOIRE)
+_ROLLING_BAND = int(Effect.ROLLING_BAND)
+
 
 @dataclass(frozen=True)
 class NoiseConfig:
@@ -444,8 +460,18 @@ def _gaussian_ksize(sigma: float) -> int:
 
 
 _INTERP_MAX_SHIFT_PX = 1.0
-"""Per-line shifts up to this size are done as a two-tap linear interpolation with the
-neighbouring pixel (exactly what resampling does for them, at a fraction of the cost)."""
+"""Colour frames whose per-line shifts all stay within this size get them as a per-line linear
+interpolation of the luma only (exactly what resampling computes, at a fraction of the cost);
+chroma, band-limited far below such shifts, is not moved. Larger shifts resample all channels."""
+
+_INTERP_MAX_SHIFT_GRAY_PX = 2.0
+"""The same bound for gray frames, which have no chroma to keep in register: the per-line
+interpolation handles any shift in [-2, 2) px exactly. (For ``svideo`` about one frame in 12
+has a line beyond 1 px; resampling it cost 165 us to 2.5 ms on the shared 2-CPU machine.)"""
+
+_PAD = 2
+"""Replicated border columns on each side of the luma copy the per-line interpolation reads
+from: enough for whole-pixel moves k = floor(s) in [-2, 1] plus the right-hand neighbour."""
 
 
 def _convert(src: np.ndarray, dst: np.ndarray) -> None:
@@ -479,6 +505,22 @@ def _lowpass(sigma: float) -> tuple[int, float] | None:
     return 3, math.sqrt(-1.0 / (2.0 * math.log(ratio)))
 
 
+def _wander_basis(h: int) -> np.ndarray:
+    """Columns sin(2 pi t), cos(2 pi t), sin(4 pi t), cos(4 pi t) at t = row / h: with
+    sin(x + p) = sin x cos p + cos x sin p, the wander of any phase is this times 4 numbers."""
+    t = np.arange(h, dtype=np.float64) / h
+    basis = np.stack(
+        [
+            np.sin(2 * np.pi * t),
+            np.cos(2 * np.pi * t),
+            np.sin(4 * np.pi * t),
+            np.cos(4 * np.pi * t),
+        ],
+        axis=1,
+    )
+    return np.ascontiguousarray(basis, dtype=np.float32)
+
+
 class _Buffers:
     """Scratch arrays of one frame size, reused frame after frame."""
 
@@ -495,7 +537,9 @@ class _Buffers:
         self.map_x = np.empty((h, w), f32)
         self.yf = np.empty((h, w), f32)
         self.grad = np.empty((h, w), f32)
-        self.fdiff = np.zeros((h, w + 1), f32)
+        self.frac = np.empty((h, w), f32)
+        self.pad = np.empty((h, w + 2 * _PAD), u8)
+        self.q = np.empty((h, w + 1), u8)
         self.chroma = np.empty((h, w, 2), np.int16)
 
 
@@ -514,6 +558,9 @@ class _SizeCache:
     chroma_bank: np.ndarray | None  # flat (n, 2) int16 band-limited chroma noise [levels]
     rows: np.ndarray  # (H,) float32 row index
     rows_frac: np.ndarray  # (H,) float32 row index / H
+    wander_basis: np.ndarray  # (H, 4) float32 sin/cos(2 pi t), sin/cos(4 pi t), t = row / H
+    luma_lowpass: tuple[int, float] | None  # `_lowpass` of the luma bandwidth at this width
+    chroma_lowpass: tuple[int, float] | None
     buffer_sets: tuple[_Buffers, _Buffers]
     which: int = 0
 
@@ -626,6 +673,9 @@ class AnalogLink:
             chroma_bank=chroma_bank,
             rows=ys,
             rows_frac=ys / np.float32(h),
+            wander_basis=_wander_basis(h),
+            luma_lowpass=_lowpass(cfg.luma_sigma_px(w)),
+            chroma_lowpass=_lowpass(cfg.chroma_sigma_px(w)),
             buffer_sets=(_Buffers(h, w), _Buffers(h, w)),
         )
         self._prev = None
@@ -649,22 +699,33 @@ class AnalogLink:
         cache = self._size_cache(h, w)
         colour = image.ndim == 3
 
-        # --- per-frame random draws (fixed order, one call where possible: reproducible and cheap)
+        # --- per-frame random draws (fixed order, one call where possible: reproducible and cheap).
+        # Effect bits are collected as a plain int: IntFlag arithmetic costs microseconds a step.
         eff = 0
         shift: np.ndarray | None = None
         if cfg.jitter_rms_px > 0 or cfg.jitter_wander_px > 0:
-            z = rng.standard_normal(h + 2).astype(np.float32)
+            z = rng.standard_normal(h + 2, dtype=np.float32)
             u = rng.random(2)
             shift = z[:h] * np.float32(cfg.jitter_rms_px)
             if cfg.jitter_wander_px > 0:
                 # Slow time-base wander along the frame: two low-order sinusoids of random
-                # amplitude and phase (a skewing, bending picture), RMS = jitter_wander_px.
-                t = cache.rows_frac
-                wander = z[h] * np.sin(2 * np.pi * (t + u[0])) + z[h + 1] * np.sin(
-                    2 * np.pi * (2 * t + u[1])
+                # amplitude and phase (a skewing, bending picture), RMS = jitter_wander_px:
+                # a z[h] sin(2 pi (t + u0)) + b z[h+1] sin(2 pi (2t + u1)), expanded over the
+                # cached sin/cos basis of the rows (one matrix product instead of two np.sin).
+                amp0 = cfg.jitter_wander_px * float(z[h])
+                amp1 = cfg.jitter_wander_px * float(z[h + 1])
+                p0, p1 = 2 * math.pi * float(u[0]), 2 * math.pi * float(u[1])
+                coef = np.array(
+                    [
+                        amp0 * math.cos(p0),
+                        amp0 * math.sin(p0),
+                        amp1 * math.cos(p1),
+                        amp1 * math.sin(p1),
+                    ],
+                    dtype=np.float32,
                 )
-                shift += np.float32(cfg.jitter_wander_px) * wander.astype(np.float32)
-            eff |= Effect.LINE_JITTER
+                shift += cache.wander_basis @ coef
+            eff |= _LINE_JITTER
         tear_row = -1
         if cfg.tear_prob > 0 and rng.random() < cfg.tear_prob:
             tear_row = int(rng.integers(h // 8, h))
@@ -677,8 +738,8 @@ class AnalogLink:
             if shift is None:
                 shift = np.zeros(h, dtype=np.float32)
             shift[tear_row:] += np.float32(amount)
-            eff |= Effect.TEAR
-        jitter_rms = float(np.sqrt(np.dot(shift, shift) / h)) if shift is not None else 0.0
+            eff |= _TEAR
+        jitter_rms = math.sqrt(float(np.dot(shift, shift)) / h) if shift is not None else 0.0
         gain, offset = 1.0, 0.0
         if cfg.drift_gain_rel > 0 or cfg.drift_offset_levels > 0:
             a = math.exp(-1.0 / cfg.drift_time_const_frames)
@@ -688,10 +749,10 @@ class AnalogLink:
             self._offset_x = a * self._offset_x + sq * cfg.drift_offset_levels * float(zo)
             gain *= 1.0 + self._gain_x
             offset += self._offset_x
-            eff |= Effect.DRIFT
+            eff |= _DRIFT
         if cfg.flicker_rel > 0:
             gain *= 1.0 + cfg.flicker_rel * float(rng.standard_normal())
-            eff |= Effect.FLICKER
+            eff |= _FLICKER
         gain = max(gain, 0.05)
         row_gain = None
         if cfg.band_rel > 0:
@@ -708,11 +769,11 @@ class AnalogLink:
                     + cfg.band_rel * np.sin(2 * np.pi * (cache.rows / period + self._band_phase))
                 )
             ).astype(np.float32)
-            eff |= Effect.ROLLING_BAND
+            eff |= _ROLLING_BAND
         noise_off = 0
         if cache.luma_bank is not None:
             noise_off = int(rng.integers(0, h * w))
-            eff |= Effect.NOISE
+            eff |= _NOISE
         chroma_off = 0
         if cache.chroma_bank is not None and colour:
             chroma_off = int(rng.integers(0, h * w))
@@ -720,7 +781,7 @@ class AnalogLink:
         if cfg.dropout_prob > 0 and rng.random() < cfg.dropout_prob:
             k = int(rng.integers(1, cfg.dropout_max_lines + 1))
             dropout_rows = rng.integers(0, h, size=k)
-            eff |= Effect.DROPOUT
+            eff |= _DROPOUT
 
         # --- colour space: work in YCrCb so luma and chroma get their own bandwidths.
         # Every intermediate lives in a per-size scratch buffer: a fresh 300 kB array per step
@@ -730,11 +791,12 @@ class AnalogLink:
         if colour:
             ycc = cv2.cvtColor(image, cv2.COLOR_BGR2YCrCb, dst=buf.ycc)
 
-        # --- geometry: perspective + time-base error + tear in one resampling pass
+        # --- geometry: perspective + time-base error + tear in one resampling pass, unless the
+        # lines only move a little (see _interp_limit_px): then the per-line interpolation below.
         interp_shift: np.ndarray | None = None
         if cfg.perspective_frac > 0 or tear_row >= 0:
             if cfg.perspective_frac > 0:
-                eff |= Effect.PERSPECTIVE
+                eff |= _PERSPECTIVE
             map_x = cache.base_x
             if shift is not None:
                 map_x = np.add(cache.base_x, shift[:, None], out=buf.map_x)
@@ -760,9 +822,11 @@ class AnalogLink:
         else:
             luma = cv2.extractChannel(ycc, 0, dst=buf.luma) if ycc is not None else image
             if shift is not None:
-                if float(np.max(np.abs(shift))) <= _INTERP_MAX_SHIFT_PX:
-                    # Sub-pixel time-base error, done below as a per-line two-tap filter
-                    # (it commutes with the horizontal band limit).
+                # whole-pixel part k = floor(s) of every line's shift, and its range
+                whole = np.floor(shift)
+                lo, hi = int(whole.min()), int(whole.max())
+                limit = _INTERP_MAX_SHIFT_PX if colour else _INTERP_MAX_SHIFT_GRAY_PX
+                if -limit <= lo and hi < limit:
                     interp_shift = shift
                 else:
                     np.add(cache.plain_x, shift[:, None], out=buf.map_x)
@@ -778,11 +842,36 @@ class AnalogLink:
         # --- optics and luma bandwidth
         if cfg.optical_blur_frac > 0:
             luma = cv2.GaussianBlur(luma, (0, 0), cfg.optical_blur_frac * w, dst=buf.luma_blur)
-            eff |= Effect.OPTICAL_BLUR
-        lp = _lowpass(cfg.luma_sigma_px(w))
+            eff |= _OPTICAL_BLUR
+        lp = cache.luma_lowpass
         if lp is not None:
             luma = cv2.GaussianBlur(luma, (lp[0], 1), lp[1], dst=buf.luma_band)
-            eff |= Effect.LUMA_BANDLIMIT
+            eff |= _LUMA_BANDLIMIT
+
+        # --- sub-pixel time-base error as a per-line linear interpolation (it commutes with the
+        # horizontal band limit): with s = k + f, k = floor(s), 0 <= f < 1, the line reads
+        # Y(x + s) = A(x) + f (A(x+1) - A(x)), A(x) = Y(clip(x + k)), exactly what cv2.remap
+        # with BORDER_REPLICATE computes. A is the line moved by k whole pixels (rows grouped by
+        # k, at most four groups), read from a copy with replicated borders; f multiplies the
+        # difference image through a per-row filled factor image (one cv2 pass each instead of
+        # numpy broadcasting over strided views, which measured 2-3x slower).
+        base = luma
+        grad: np.ndarray | None = None
+        if interp_shift is not None:
+            pad = cv2.copyMakeBorder(luma, 0, 0, _PAD, _PAD, cv2.BORDER_REPLICATE, dst=buf.pad)
+            q = buf.q
+            np.copyto(q, pad[:, _PAD : _PAD + w + 1])
+            for kv in range(lo, hi + 1):
+                if kv != 0:
+                    rows = np.flatnonzero(whole == kv)
+                    if rows.size:
+                        q[rows] = pad[rows, _PAD + kv : _PAD + kv + w + 1]
+            grad = cv2.subtract(q[:, 1:], q[:, :w], dst=buf.grad, dtype=cv2.CV_32F)
+            frac = buf.frac
+            np.subtract(interp_shift, whole, out=whole)
+            np.copyto(frac, whole[:, None])
+            cv2.multiply(grad, frac, dst=grad)
+            base = q[:, :w]
 
         # --- photometry + additive noise; cv2.addWeighted does gain, offset, noise, rounding
         # and saturation to uint8 in one pass over the frame.
@@ -790,61 +879,61 @@ class AnalogLink:
         if cache.luma_bank is not None:
             noise = cache.luma_bank[noise_off : noise_off + h * w].reshape(h, w)
         sigma = cfg.noise_sigma_levels
-        grad = None
-        if interp_shift is not None:
-            # Y(x + s) for |s| <= 1 is Y(x) + s (Y(x+1) - Y(x)) when s >= 0 and
-            # Y(x) + s (Y(x) - Y(x-1)) when s < 0: linear interpolation, as cv2.remap does.
-            # fdiff[:, x + 1] = Y(x+1) - Y(x); its border columns stay 0 (replicated edges).
-            fdiff = buf.fdiff
-            np.subtract(luma[:, 1:], luma[:, :-1], out=fdiff[:, 1:w], dtype=np.float32)
-            grad = buf.grad
-            np.copyto(grad, fdiff[:, 1:])
-            back = interp_shift < 0
-            if back.any():
-                grad[back] = fdiff[back, :-1]
-            np.multiply(grad, interp_shift[:, None], out=grad)
-        if cache.static_gain is None and row_gain is None:
+        static = cache.static_gain
+        if static is None and row_gain is None:
             if grad is None:
-                if noise is not None:
-                    luma = cv2.addWeighted(
-                        luma, gain, noise, sigma, offset, dst=buf.luma_out, dtype=cv2.CV_8U
-                    )
-                else:
-                    luma = cv2.addWeighted(
-                        luma, gain, luma, 0.0, offset, dst=buf.luma_out, dtype=cv2.CV_8U
-                    )
+                luma = cv2.addWeighted(
+                    base,
+                    gain,
+                    noise if noise is not None else base,
+                    sigma if noise is not None else 0.0,
+                    offset,
+                    dst=buf.luma_out,
+                    dtype=cv2.CV_8U,
+                )
             else:
-                # gain * Y(x + s) + sigma * n + offset
+                # gain * (A + f dA) + sigma * n + offset = gain * (A + (f dA + sigma/gain n))
                 if noise is not None:
                     cv2.scaleAdd(noise, sigma / gain, grad, dst=grad)
                 luma = cv2.addWeighted(
-                    luma, gain, grad, gain, offset, dst=buf.luma_out, dtype=cv2.CV_8U
+                    base, gain, grad, gain, offset, dst=buf.luma_out, dtype=cv2.CV_8U
                 )
         else:
+            # (Y + f dY) * static * row gain (or * gain), then + sigma n + offset: the gains are
+            # cv2 multiplies (the per-row one through a filled factor image).
             yf = buf.yf
-            yf[...] = luma
-            if grad is not None:
-                yf += grad
-            if cache.static_gain is not None:
-                yf *= cache.static_gain
-                if cfg.vignette_rel > 0:
-                    eff |= Effect.VIGNETTE
-                if cfg.moire_rel > 0:
-                    eff |= Effect.MOIRE
+            if grad is None:
+                np.copyto(yf, base)
+            else:
+                cv2.add(base, grad, dst=yf, dtype=cv2.CV_32F)
+            alpha = gain
             if row_gain is not None:
-                yf *= row_gain[:, None]
-            elif gain != 1.0:
-                yf *= np.float32(gain)
-            if noise is None:
-                noise, sigma = yf, 0.0
-            luma = cv2.addWeighted(yf, 1.0, noise, sigma, offset, dst=buf.luma_out, dtype=cv2.CV_8U)
+                np.copyto(buf.frac, row_gain[:, None])
+                cv2.multiply(yf, buf.frac, dst=yf)
+                alpha = 1.0
+            if static is not None:
+                cv2.multiply(yf, static, dst=yf, scale=alpha)
+                alpha = 1.0
+                if cfg.vignette_rel > 0:
+                    eff |= _VIGNETTE
+                if cfg.moire_rel > 0:
+                    eff |= _MOIRE
+            luma = cv2.addWeighted(
+                yf,
+                alpha,
+                noise if noise is not None else yf,
+                sigma if noise is not None else 0.0,
+                offset,
+                dst=buf.luma_out,
+                dtype=cv2.CV_8U,
+            )
 
         # --- chroma bandwidth + chroma noise, then put the luma back
         if ycc is not None:
-            lp = _lowpass(cfg.chroma_sigma_px(w))
+            lp = cache.chroma_lowpass
             if lp is not None:
                 ycc = cv2.GaussianBlur(ycc, (lp[0], 1), lp[1], dst=buf.ycc_blur)
-                eff |= Effect.CHROMA_BLEED
+                eff |= _CHROMA_BLEED
             if cache.chroma_bank is not None:
                 cn = cache.chroma_bank[chroma_off : chroma_off + h * w].reshape(h, w, 2)
                 chroma = buf.chroma
@@ -861,26 +950,32 @@ class AnalogLink:
         # picture is still intact for its odd field.
         mode = cfg.field_mode
         prev = self._prev if self._prev is not None and self._prev.shape == cur.shape else None
-        out = np.empty(image.shape, np.uint8)
         if mode is FieldMode.PROGRESSIVE:
-            _convert(cur, out)
+            out = cv2.cvtColor(cur, cv2.COLOR_YCrCb2BGR) if colour else cur.copy()
         elif mode is FieldMode.COMBING:
-            _convert(cur[0::2], out[0::2])
-            _convert((prev if prev is not None else cur)[1::2], out[1::2])
-            eff |= Effect.INTERLACE
+            if colour:
+                out = np.empty(image.shape, np.uint8)
+                _convert(cur[0::2], out[0::2])
+                _convert((prev if prev is not None else cur)[1::2], out[1::2])
+            else:
+                out = cur.copy()
+                if prev is not None:
+                    out[1::2] = prev[1::2]
+            eff |= _INTERLACE
         else:
+            out = np.empty(image.shape, np.uint8)
             _convert(cur[0::2], out[0::2])
             out[1::2] = out[0 : h - (h % 2) : 2]
-            eff |= Effect.INTERLACE
+            eff |= _INTERLACE
         self._prev = cur
         cache.flip()
 
         # --- lost lines: black, no colour
         n_drop = 0
         if dropout_rows is not None:
-            rows = np.unique(dropout_rows)
-            n_drop = int(rows.size)
-            out[rows] = 16
+            rows_lost = sorted({int(r) for r in dropout_rows})
+            n_drop = len(rows_lost)
+            out[rows_lost] = 16
 
         record = NoiseRecord(
             preset=cfg.name,
