@@ -7,7 +7,8 @@ physics (vehicle, Frenet tracking, timers and the pure-pursuit driver) and rende
 CPU with OpenCV's own threads off unless ``--cores 0``: the target is >= 2,000 steps/s at 320x240
 on one core. Each configuration runs ``--rounds`` times and the fastest round is reported (the
 machine is shared: a slower round measures the other processes, not the simulator); the median
-round's steps/s is printed beside it. Asserts nothing.
+round's steps/s is printed beside it, and ``cpu steps/s`` counts only the CPU time this process
+got (wall-clock figures drop when other processes share the core). Asserts nothing.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ def run(width: int, height: int, color: str, steps: int) -> dict[str, Any]:
     sim = Simulation(road, params, CameraConfig(width_px=width, height_px=height, color=color))
     pp = PurePursuit()
     phys = rend = 0.0
+    c0 = time.thread_time()
     for _ in range(steps):
         t0 = time.perf_counter()
         sim.step(pp.steer_rad(road, params, sim.vehicle.state, sim.s_m))
@@ -44,10 +46,11 @@ def run(width: int, height: int, color: str, steps: int) -> dict[str, Any]:
         t2 = time.perf_counter()
         phys += t1 - t0
         rend += t2 - t1
+    cpu = time.thread_time() - c0
     total = phys + rend
     return {
         "size": f"{width}x{height}", "color": color, "steps": steps,
-        "steps_per_s": round(steps / total, 1),
+        "steps_per_s": round(steps / total, 1), "cpu_steps_per_s": round(steps / max(cpu, 1e-9), 1),
         "physics_ms": round(phys / steps * 1e3, 4), "render_ms": round(rend / steps * 1e3, 4),
     }
 
@@ -76,11 +79,11 @@ def main(argv: list[str] | None = None) -> int:
         best_of(w, h, c, args.steps, args.rounds) for (w, h) in ((320, 240), (640, 480)) for c in ("bgr", "gray")
     ]
     print(f"{args.steps} steps x best of {args.rounds} rounds, {args.cores or 'all'} core(s)")
-    print(f"{'size':>8} {'color':>5} {'steps/s':>9} {'median':>9} {'physics ms':>11} {'render ms':>10}")
+    print(f"{'size':>8} {'color':>5} {'steps/s':>9} {'median':>9} {'cpu steps/s':>12} {'physics ms':>11} {'render ms':>10}")
     for r in rows:
         print(
             f"{r['size']:>8} {r['color']:>5} {r['steps_per_s']:>9} {r['median_steps_per_s']:>9} "
-            f"{r['physics_ms']:>11} {r['render_ms']:>10}"
+            f"{r['cpu_steps_per_s']:>12} {r['physics_ms']:>11} {r['render_ms']:>10}"
         )
     if args.json:
         print(json.dumps(rows))
