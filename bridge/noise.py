@@ -13,10 +13,11 @@ The chain, in the order applied (each effect is off when its parameter is 0):
    the screen), the capture's per-line time-base error (line jitter plus a slow wander along the
    frame) and occasional tearing (loss of horizontal sync: every line below a row shifted
    sideways), in one ``cv2.remap`` of the whole picture. When there is no perspective and no tear
-   and every line moves by at most 1 px, the shift is instead applied to the luma as the exact
-   two-tap linear interpolation with the neighbouring pixel (what the resampling would compute),
-   at a fraction of the cost; chroma is band-limited far below such shifts, moving it too would
-   be invisible work.
+   and every line moves by less than 1 px (colour) or 2 px (gray), the shift is instead applied
+   to the luma, after its band limit (they commute), as a whole-pixel move of the line plus the
+   exact linear interpolation with the neighbouring pixel: what the resampling computes (within
+   1 level, remap's fixed-point rounding), at a fraction of the cost; chroma is band-limited far
+   below sub-pixel shifts, moving it too would be invisible work.
 2. optics (camera path): a Gaussian defocus blur of the luma.
 3. luma bandwidth: ``luma_bandwidth_mhz`` over an ``active_line_us`` line (5 MHz over 52 us =
    260 cycles, about 520 samples a line) as a horizontal Gaussian whose -3 dB point sits at that
@@ -33,13 +34,22 @@ The chain, in the order applied (each effect is off when its parameter is 0):
    and line-doubles it (half the vertical resolution).
 7. line dropouts: a lost line comes out black, with no colour.
 
-Cost (the ``svideo`` chain plus JPEG encoding must fit in about 1 ms at 320x240): a fresh
-Gaussian draw for every pixel costs about as much as that whole budget, so the additive noise is
-read from a per-size bank of seeded Gaussian samples at a random offset each frame (still white
-and Gaussian in every frame, reproducible for a seed); every intermediate lives in per-size
-scratch buffers (fresh arrays per step cost page faults that took a third of the budget); and
-gain, offset, noise, rounding and saturation are one ``cv2.addWeighted`` pass.
-bench/video_link.py prints the figures.
+Cost (the ``svideo`` chain plus JPEG encoding must fit in about 1 ms at 320x240; the in-process
+learning loop wants the gray chain near 120 us): a fresh Gaussian draw for every pixel costs
+about as much as that whole budget (``cv2.randn`` measured 150-660 us a 320x240 frame), so the
+additive noise is read from a per-size bank of 2 x H x W seeded Gaussian samples at a random
+offset each frame. Trade-off: every frame's field is white and Gaussian with the configured
+sigma and reproducible for a seed, but two frames' fields are windows of the same sequence at
+different raster offsets, so pixel (x, y) of two frames carries different samples (an offset
+difference of 0 has probability 1 / (H W)) while the set of values repeats; a temporal average
+over many frames still converges, and nothing downstream compares noise fields across frames.
+Every intermediate lives in per-size scratch buffers (fresh arrays per step cost page faults
+that took a third of the budget); gain, offset, noise, rounding and saturation are one
+``cv2.addWeighted`` pass; the per-line time-base error is a whole-pixel row move plus one
+difference image times a per-row factor image (cv2 passes: numpy broadcasting over strided
+views measured 2-3x slower); low-pass kernels and the wander's sin/cos basis are cached per
+size; effect bits are plain ints (IntFlag arithmetic cost ~5 us a step). bench/video_link.py
+prints the figures (wall clock and the thread's CPU time).
 """
 
 from __future__ import annotations

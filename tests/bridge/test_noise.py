@@ -297,3 +297,21 @@ def test_camera_on_monitor_path_effects() -> None:
         return float(g[200:240, 0:40].mean() / g[100:140, 140:180].mean())
 
     assert corner_ratio(gray_out) < corner_ratio(gray_in) - 0.03
+
+
+def test_per_line_interpolation_matches_resampling(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The fast time-base-error path of gray frames (whole-pixel move + linear interpolation,
+    lines up to 2 px) gives what cv2.remap gives for the same shifts, within remap's
+    fixed-point rounding (1 level)."""
+    import bridge.noise as noise_module
+
+    cfg = NoiseConfig(jitter_rms_px=0.4, jitter_wander_px=0.4)
+    frames = [np.ascontiguousarray(f[:, :, 1]) for f in _frames(12)]
+    fast = AnalogLink(cfg, np.random.default_rng(11))
+    fast_out = [fast.apply(f)[0] for f in frames]
+    monkeypatch.setattr(noise_module, "_INTERP_MAX_SHIFT_GRAY_PX", 0.0)  # always resample
+    slow = AnalogLink(cfg, np.random.default_rng(11))
+    for f, a in zip(frames, fast_out, strict=True):
+        b = slow.apply(f)[0]
+        assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
+        assert np.abs(a.astype(int) - f.astype(int)).max() >= 10  # the lines really moved
