@@ -7,13 +7,19 @@
 Prints:
 
 1. the cost per frame of the noise model and of JPEG encoding, in this process, for every preset
-   at 320x240 and 640x480 (p50/p99 over the frames);
+   at 320x240 and 640x480 in colour and at 320x240 in gray (what the in-process learning loop
+   uses): wall-clock p50/p99 and the thread's CPU time p50, which other load on the machine
+   does not inflate by descheduling;
 2. two processes (``python -m bridge.video_tool publish`` and ``subscribe``) exchanging frames at
    25 fps and at the highest rate, at both sizes: one-way latency send -> decoded p50/p99 (wall
    clock of one host), frames/s sent/received/decoded, drops and gaps as counted by the receiver.
    At 25 fps the publisher renders, adds noise and encodes every frame live; at the highest rate
    it cycles 50 pre-encoded noisy frames with fresh headers so the link, not the encoder, is
-   measured;
+   measured. 500 frames at 25 fps, so that the p99 is not one of three outliers. With
+   ``--fifo PRIO`` (default 10, when permitted) 320x240 at 25 fps is measured once more with both
+   processes under ``chrt -f`` (SCHED_FIFO). Every row prints the load average around it: on the
+   shared 2-CPU machine the p99 at 25 fps is CPU scheduling latency (see `bridge.video`), so a
+   row means little without the load it was measured under;
 3. the zenoh QoS sweep behind the defaults of `bridge.video` (priority, express, shared memory) at
    320x240, 25 fps and highest rate.
 
@@ -26,12 +32,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -52,18 +60,23 @@ def _pct(values: list[float], q: float) -> float:
 # --------------------------------------------------------------------------------- noise cost
 def noise_cost(frames_per_case: int) -> list[dict[str, Any]]:
     rows = []
-    for w, h in SIZES:
+    cases = [(w, h, "bgr") for w, h in SIZES] + [(320, 240, "gray")]
+    for w, h, kind in cases:
         pictures = [road_pattern(w, h, i * 0.04) for i in range(25)]
+        if kind == "gray":  # what the in-process learning loop feeds the noise model
+            pictures = [np.ascontiguousarray(cv2.cvtColor(p, cv2.COLOR_BGR2GRAY)) for p in pictures]
         n = frames_per_case if w == 320 else max(50, frames_per_case // 2)
         for preset in PRESET_ORDER:
             link = AnalogLink.from_seed(preset, 1)
             for p in pictures[:3]:  # warm the per-size caches
                 encode_jpeg(link.apply(p)[0])
-            noise_s, enc_s, both_s = [], [], []
+            noise_s, enc_s, both_s, cpu_s = [], [], [], []
             for i in range(n):
+                c0 = time.thread_time()
                 t0 = time.perf_counter()
                 noisy, _ = link.apply(pictures[i % len(pictures)])
                 t1 = time.perf_counter()
+                cpu_s.append(time.thread_time() - c0)
                 encode_jpeg(noisy, 85)
                 t2 = time.perf_counter()
                 noise_s.append(t1 - t0)
@@ -79,11 +92,13 @@ def noise_cost(frames_per_case: int) -> list[dict[str, Any]]:
             rows.append(
                 {
                     "size": f"{w}x{h}",
+                    "image": kind,
                     "preset": preset,
                     "seqcode_decode_us_p50": _pct(decode_s, 50) * 1e6,
                     "frames": n,
                     "noise_us_p50": _pct(noise_s, 50) * 1e6,
                     "noise_us_p99": _pct(noise_s, 99) * 1e6,
+                    "noise_cpu_us_p50": _pct(cpu_s, 50) * 1e6,
                     "encode_us_p50": _pct(enc_s, 50) * 1e6,
                     "encode_us_p99": _pct(enc_s, 99) * 1e6,
                     "noise_encode_us_p50": _pct(both_s, 50) * 1e6,
@@ -94,10 +109,25 @@ def noise_cost(frames_per_case: int) -> list[dict[str, Any]]:
 
 
 # --------------------------------------------------------------------------------- processes
+def fifo_available(priority: int) -> bool:
+    """True when this user may run processes under SCHED_FIFO (``chrt -f``): root or
+    CAP_SYS_NICE, and a kernel that allows real-time scheduling here."""
+    if shutil.which("chrt") is None:
+        return False
+    try:
+        done = subprocess.run(
+            ["chrt", "-f", str(priority), "true"], capture_output=True, timeout=10
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return done.returncode == 0
+
+
 class _Proc:
-    def __init__(self, *args: str) -> None:
+    def __init__(self, *args: str, fifo_priority: int = 0) -> None:
         env = dict(os.environ, RUST_LOG="error")
-        self.argv = [sys.executable, "-m", "bridge.video_tool", *args]
+        prefix = ["chrt", "-f", str(fifo_priority)] if fifo_priority > 0 else []
+        self.argv = [*prefix, sys.executable, "-m", "bridge.video_tool", *args]
         self.proc = subprocess.Popen(
             self.argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
         )
@@ -152,14 +182,21 @@ def run_pair(
     express: bool = True,
     shared_memory: bool = False,
     preset: str = "svideo",
+    fifo_priority: int = 0,
 ) -> dict[str, Any]:
-    """One subscriber and one publisher process; returns their merged summaries."""
+    """One subscriber and one publisher process; returns their merged summaries.
+
+    ``fifo_priority`` > 0 runs both under ``chrt -f`` (SCHED_FIFO, every thread): the link's
+    threads then get a CPU the moment they wake, whatever else the machine runs.
+    """
+    load_before = os.getloadavg()[0]
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     shm = ["--zenoh-shared-memory"] if shared_memory else []
     sub = _Proc(
         "subscribe", "--zenoh-listen", endpoint, *shm, "--frames", str(10**9),
         "--until-seq", str(count - 1), "--idle-timeout", "3", "--timeout", "300", "--json",
+        fifo_priority=fifo_priority,
     )  # fmt: skip
     pub: _Proc | None = None
     try:
@@ -173,7 +210,7 @@ def run_pair(
             args.append("--no-express")
         if pregenerate:
             args += ["--pregenerate", str(pregenerate)]
-        pub = _Proc(*args)
+        pub = _Proc(*args, fifo_priority=fifo_priority)
         p = pub.finish(300)
         s = sub.finish(60)
     finally:
@@ -187,6 +224,8 @@ def run_pair(
         "priority": priority,
         "express": express,
         "shm": shared_memory,
+        "sched": f"fifo{fifo_priority}" if fifo_priority > 0 else "other",
+        "load": round(max(load_before, os.getloadavg()[0]), 2),
         "sent": p["published"],
         "sent_fps": p["rate_fps"],
         "received": st["received"],
@@ -198,6 +237,7 @@ def run_pair(
         "corrupt": st["corrupt"],
         "latency_us_p50": s["latency_us_p50"],
         "latency_us_p99": s["latency_us_p99"],
+        "latency_us_max": s["latency_us_max"],
         "arrival_us_p50": s["arrival_us_p50"],
         "arrival_us_p99": s["arrival_us_p99"],
         "pub_noise_encode_us_p50": p["noise_encode_us_p50"],
@@ -215,14 +255,17 @@ def _f(v: Any, width: int, digits: int = 0) -> str:
 
 def print_noise(rows: list[dict[str, Any]]) -> None:
     print("\n== noise model + JPEG encode (q85), per frame, this process ==")
-    print("   (seqcode: reading the stamped frame number back from a noisy picture, p50)")
+    print("   (noise cpu: CPU time of this thread, unaffected by being descheduled; seqcode:")
+    print("    reading the stamped frame number back from a noisy picture, p50)")
     print(
-        f"{'size':>8} {'preset':>18} {'n':>5} {'noise p50':>10} {'p99':>8} {'enc p50':>8} {'p99':>8} {'both p50':>9} {'p99':>8} {'seqcode':>8}  [us]"
+        f"{'size':>8} {'img':>4} {'preset':>18} {'n':>5} {'noise p50':>10} {'p99':>8} {'cpu p50':>8} "
+        f"{'enc p50':>8} {'p99':>8} {'both p50':>9} {'p99':>8} {'seqcode':>8}  [us]"
     )
     for r in rows:
         print(
-            f"{r['size']:>8} {r['preset']:>18} {r['frames']:>5} "
-            f"{_f(r['noise_us_p50'], 10)} {_f(r['noise_us_p99'], 8)} {_f(r['encode_us_p50'], 8)} "
+            f"{r['size']:>8} {r['image']:>4} {r['preset']:>18} {r['frames']:>5} "
+            f"{_f(r['noise_us_p50'], 10)} {_f(r['noise_us_p99'], 8)} {_f(r['noise_cpu_us_p50'], 8)} "
+            f"{_f(r['encode_us_p50'], 8)} "
             f"{_f(r['encode_us_p99'], 8)} {_f(r['noise_encode_us_p50'], 9)} {_f(r['noise_encode_us_p99'], 8)} "
             f"{_f(r['seqcode_decode_us_p50'], 8)}"
         )
@@ -231,14 +274,16 @@ def print_noise(rows: list[dict[str, Any]]) -> None:
 def print_link(title: str, rows: list[dict[str, Any]]) -> None:
     print(f"\n== {title} ==")
     print(
-        f"{'size':>8} {'rate':>5} {'prio':>16} {'expr':>5} {'shm':>4} {'sent':>6} {'sent/s':>7} "
+        f"{'size':>8} {'rate':>5} {'prio':>16} {'expr':>5} {'shm':>4} {'sched':>6} {'load':>5} "
+        f"{'sent':>6} {'sent/s':>7} "
         f"{'recv/s':>7} {'dec/s':>7} {'drops':>6} {'gaps':>5} {'corr':>4} "
         f"{'lat p50':>8} {'p99':>7} {'arr p50':>8} {'p99':>7}  [us]"
     )
     for r in rows:
         print(
             f"{r['size']:>8} {str(r['fps_target']):>5} {r['priority']:>16} {str(r['express']):>5} "
-            f"{str(r['shm']):>4} {r['sent']:>6} {_f(r['sent_fps'], 7)} {_f(r['received_fps'], 7)} "
+            f"{str(r['shm']):>4} {r['sched']:>6} {r['load']:>5.2f} "
+            f"{r['sent']:>6} {_f(r['sent_fps'], 7)} {_f(r['received_fps'], 7)} "
             f"{_f(r['decoded_fps'], 7)} {r['dropped']:>6} {r['gaps']:>5} {r['corrupt']:>4} "
             f"{_f(r['latency_us_p50'], 8)} {_f(r['latency_us_p99'], 7)} "
             f"{_f(r['arrival_us_p50'], 8)} {_f(r['arrival_us_p99'], 7)}"
@@ -250,8 +295,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="fewer frames per case")
     parser.add_argument("--no-sweep", action="store_true", help="skip the QoS sweep")
     parser.add_argument("--json", action="store_true", help="summary JSON as the last line")
+    parser.add_argument(
+        "--fifo", type=int, default=10, metavar="PRIO",
+        help="also measure 320x240 at 25 fps with both processes under chrt -f PRIO "
+        "(SCHED_FIFO; skipped when not permitted); 0 = do not",
+    )  # fmt: skip
     args = parser.parse_args(argv)
-    n25 = 100 if args.quick else 250
+    # 500 frames at 25 fps (20 s): the p99 is the 5th-largest latency, not the 3rd of 250,
+    # which moved by milliseconds between otherwise identical runs.
+    n25 = 150 if args.quick else 500
     nmax = 2000 if args.quick else 6000
     print(f"video link benchmark: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
     noise_rows = noise_cost(150 if args.quick else 400)
@@ -260,6 +312,10 @@ def main(argv: list[str] | None = None) -> int:
     for size in SIZES:
         link_rows.append(run_pair(size=size, fps=25, count=n25))
         link_rows.append(run_pair(size=size, fps=0, count=nmax, pregenerate=50))
+    fifo_row = None
+    if args.fifo > 0 and fifo_available(args.fifo):
+        fifo_row = run_pair(size=(320, 240), fps=25, count=n25, fifo_priority=args.fifo)
+        link_rows.append(fifo_row)
     print_link("two processes over zenoh (svideo, data_high, express)", link_rows)
     sweep_rows = []
     if not args.no_sweep:
@@ -284,12 +340,33 @@ def main(argv: list[str] | None = None) -> int:
                     )  # fmt: skip
                 )
         print_link("QoS sweep at 320x240", sweep_rows)
-    sv = next(r for r in noise_rows if r["size"] == "320x240" and r["preset"] == "svideo")
+    sv = next(
+        r
+        for r in noise_rows
+        if r["size"] == "320x240" and r["image"] == "bgr" and r["preset"] == "svideo"
+    )
     r25 = link_rows[0]
     rmax = link_rows[1]
     print("\n== targets at 320x240, svideo ==")
     print(f"noise + encode p50 {sv['noise_encode_us_p50']:.0f} us (target <= 1000 us)")
-    print(f"latency p99 at 25 fps {r25['latency_us_p99']:.0f} us (target <= 3000 us)")
+    gray = next(
+        r
+        for r in noise_rows
+        if r["size"] == "320x240" and r["image"] == "gray" and r["preset"] == "svideo"
+    )
+    print(
+        f"noise alone, gray (learning loop): p50 {gray['noise_us_p50']:.0f} us wall, "
+        f"{gray['noise_cpu_us_p50']:.0f} us CPU (learning-loop wish <= 120 us)"
+    )
+    print(
+        f"latency p99 at 25 fps {r25['latency_us_p99']:.0f} us, default scheduling, load "
+        f"{r25['load']:.2f} (target <= 3000 us)"
+    )
+    if fifo_row is not None:
+        print(
+            f"latency p99 at 25 fps {fifo_row['latency_us_p99']:.0f} us, SCHED_FIFO, load "
+            f"{fifo_row['load']:.2f} (target <= 3000 us)"
+        )
     print(
         f"highest rate: {rmax['received_fps']:.0f} frames/s received, {rmax['decoded_fps']:.0f} "
         f"decoded/s, {rmax['dropped']} dropped + {rmax['gaps']} gaps counted (target >= 1000/s)"

@@ -24,6 +24,37 @@ Priority and express, chosen by measurement (``bench/video_link.py``, QoS sweep,
   bulk data on a shared link, and leaves the interactive and real-time classes to control traffic.
 * no shared memory (`bridge.zenoh_config`): worse in both runs at the highest rate (latency p99
   11.6 ms against 5.1 ms; p50 19.8 ms against 0.7 ms), no gain at 25 fps.
+
+Where the latency p99 at 25 fps comes from (issue 3 asks <= 3 ms; 4.27 and 7.1 ms measured).
+A per-stage probe (send -> receive callback -> reader wakes -> decoded; 320x240 ``svideo``, the
+publisher rendering, noising and encoding every frame live as ``bench/video_link.py`` does,
+250-500 frames a run) on the shared 2-CPU machine:
+
+* The link itself is well inside 3 ms. With both processes under SCHED_FIFO (``chrt -f 10``)
+  and a load of 3.8-4.9 from other work, send -> decoded was p50 1.16-1.40 ms, p99 1.55-2.19 ms
+  in four runs; its parts at p50: arrival 0.45-0.70 ms, callback -> reader 0.13-0.18 ms, JPEG
+  decoding 0.46-0.59 ms (0.24 ms when run back to back: at 25 fps the caches are cold).
+* The tail is CPU scheduling. Without real-time priority the same probe gave p99 4.2-5.2 ms at
+  a load of 0.5-1.0 and 24-28 ms at 4-5, and the slow frames are slow in *arrival* (3-4 ms):
+  the publisher starts the next frame's render + noise + encode right after ``put``, and with
+  two CPUs and other work the zenoh transmit and receive threads wait a scheduler slice for a
+  CPU. Pre-encoded frames (the publisher idle after ``put``) gave p99 1.9-2.0 ms at load 0.5;
+  a 3 ms pure-Python busy loop after ``put`` brought the tail back, sleeping 3 ms did not.
+* Not the cause: garbage collection (no collection near any of the slowest 2 % of frames, 5
+  collections in 250 frames); OpenCV's worker threads (``cv2.setNumThreads(1)`` in both
+  processes: the same tail); zenoh batching (``transport/link/tx/queue/batching/enabled =
+  false``: p99 4.5 ms against 4.2-4.6 ms with it, express frames skip the batching wait
+  anyway); the ``lowlatency`` transport (no better, and it writes on the caller's thread and
+  blocks instead of dropping: it breaks the DROP contract); the receive callback running on
+  zenoh's own thread (``Callback(..., indirect=False)``) instead of zenoh-python's default
+  hand-off to a Python thread (p99 1.55 and 2.19 ms against 1.79 and 1.76 ms under FIFO: no
+  difference, so the default stays, which never holds zenoh's network thread waiting for the
+  GIL while the reader runs Python code).
+
+So what helps is less CPU work on the publisher around the send (the noise model's cost was
+cut, `bridge.noise`) and, on a loaded machine, running both processes with real-time priority
+(``chrt -f``); ``bench/video_link.py`` measures 25 fps both ways and prints the load with
+every row.
 """
 
 from __future__ import annotations

@@ -18,6 +18,13 @@ connects to it. Either side may be started first: a connecting peer keeps retryi
 background (``connect/retry``), and a listener accepts a restarted connector, so a subscriber that
 starts before its publisher, and a publisher that restarts, are both picked up.
 
+Transport settings stay at zenoh's defaults (one transmit thread, batching with a 1 ms limit,
+64 kB batches, QoS on) because the alternatives measured no better for camera frames (numbers
+in `bridge.video`): turning batching off changed nothing (express frames skip the wait), and the
+``lowlatency`` transport writes on the publishing thread and blocks when the socket is full,
+which the DROP congestion contract of the video channel forbids. The latency tail at 25 fps is
+CPU scheduling, not transport configuration.
+
 Example::
 
     cfg = ZenohConfig.listener(7447)
