@@ -278,8 +278,14 @@ def decode_frame(
     header: bytes | bytearray | memoryview,
     *,
     recv_time_ns: int | None = None,
+    gray: bool = False,
 ) -> Frame:
-    """Validate header and payload and decode the JPEG; `FrameError` on anything wrong."""
+    """Validate header and payload and decode the JPEG; `FrameError` on anything wrong.
+
+    ``gray=True`` decodes a colour frame straight to its luma (H x W), about twice as fast as
+    decoding BGR and converting: for a System-PC whose perception reads only luma. The header
+    keeps saying what was sent.
+    """
     if recv_time_ns is None:
         recv_time_ns = time.time_ns()
     hdr, payload_len, payload_crc = decode_header(header)
@@ -290,8 +296,8 @@ def decode_frame(
         raise FrameError(f"payload is {len(payload)} bytes, header says {payload_len}")
     if zlib.crc32(payload) != payload_crc:
         raise FrameError("payload CRC mismatch")
-    image = decode_jpeg(payload, hdr.channels)
-    if image.shape != hdr.shape:
+    image = decode_jpeg(payload, 1 if gray else hdr.channels)
+    if image.shape != (hdr.shape[:2] if gray else hdr.shape):
         raise FrameError(f"JPEG is {image.shape}, header says {hdr.shape}")
     return Frame(header=hdr, image=image, jpeg=payload, recv_time_ns=int(recv_time_ns))
 

@@ -179,12 +179,13 @@ class ZenohFrameSource(FrameSource):
         *,
         vehicle_id: str = keys.DEFAULT_VEHICLE_ID,
         session: zenoh.Session | None = None,
+        gray: bool = False,
     ) -> None:
         self.config = config if config is not None else ZenohConfig.connector()
         self._own_session = session is None
         self._session = session if session is not None else open_session(self.config)
         try:
-            self._sub = VideoSubscriber(self._session, vehicle_id)
+            self._sub = VideoSubscriber(self._session, vehicle_id, gray=gray)
         except Exception:
             if self._own_session:
                 self._session.close()
@@ -512,8 +513,9 @@ class RecordingFrameSource(FrameSource):
 
     name = "replay"
 
-    def __init__(self, path: str | Path, *, pace: bool = False, loop: bool = False) -> None:
+    def __init__(self, path: str | Path, *, pace: bool = False, loop: bool = False, gray: bool = False) -> None:
         self.path = Path(path)
+        self.gray = gray
         try:
             self._player = Player(self.path)
         except RecordingError as exc:
@@ -553,7 +555,7 @@ class RecordingFrameSource(FrameSource):
                 continue
             self._counters.received += 1
             try:
-                frame = decode_frame(rec.payload, rec.header, recv_time_ns=rec.recv_time_ns)
+                frame = decode_frame(rec.payload, rec.header, recv_time_ns=rec.recv_time_ns, gray=self.gray)
             except FrameError:
                 self._counters.corrupt += 1
                 continue
@@ -665,11 +667,13 @@ def open_frame_source(
     vehicle_id: str = keys.DEFAULT_VEHICLE_ID,
     zenoh: ZenohConfig | None = None,
     record: str | Path | None = None,
+    gray: bool = False,
 ) -> FrameSource:
     """Open the source a URL names (table in the module docstring).
 
     ``zenoh`` is the session configuration for a bare ``zenoh`` URL (an endpoint in the URL wins);
-    ``record`` wraps the source in a `RecordingTap` writing to that file.
+    ``record`` wraps the source in a `RecordingTap` writing to that file. ``gray=True``: the
+    JPEG sources (zenoh, replay) decode colour frames straight to luma (see `decode_frame`).
     """
     if not isinstance(url, str) or not url.strip():
         raise LinkConfigError("frame source URL is empty")
@@ -691,7 +695,7 @@ def open_frame_source(
             changes["mode"] = opts["mode"]
         if changes:
             cfg = replace(cfg, **changes)
-        source = ZenohFrameSource(cfg, vehicle_id=opts.get("vehicle", vehicle_id))
+        source = ZenohFrameSource(cfg, vehicle_id=opts.get("vehicle", vehicle_id), gray=gray)
     elif scheme == "v4l2":
         opts = _options(parts.query, {"width", "height", "fps", "fourcc", "seq"}, url)
         device = _url_path(parts) or "/dev/video0"
@@ -713,6 +717,7 @@ def open_frame_source(
                 path,
                 pace=_bool_opt(opts, "pace", url, False),
                 loop=_bool_opt(opts, "loop", url, False),
+                gray=gray,
             )
         else:
             source = FileFrameSource(
@@ -727,7 +732,7 @@ def open_frame_source(
         if not path:
             raise LinkConfigError(f"{url}: replay URL without a path")
         source = RecordingFrameSource(
-            path, pace=_bool_opt(opts, "pace", url, False), loop=_bool_opt(opts, "loop", url, False)
+            path, pace=_bool_opt(opts, "pace", url, False), loop=_bool_opt(opts, "loop", url, False), gray=gray
         )
     else:
         raise LinkConfigError(

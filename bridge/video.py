@@ -232,8 +232,10 @@ class RawFrame:
 class VideoSubscriber:
     """Receives the camera key and keeps only the newest frame."""
 
-    def __init__(self, session: zenoh.Session, vehicle_id: str = keys.DEFAULT_VEHICLE_ID) -> None:
+    def __init__(self, session: zenoh.Session, vehicle_id: str = keys.DEFAULT_VEHICLE_ID, *, gray: bool = False) -> None:
         self.key = keys.camera(vehicle_id)
+        self.gray = gray
+        """Decode frames to luma only (see `decode_frame`)."""
         self._cond = threading.Condition()
         self._latest: RawFrame | None = None
         self._received = 0
@@ -316,7 +318,7 @@ class VideoSubscriber:
             if raw is None:
                 return None
             try:
-                frame = decode_frame(raw.jpeg, raw.header, recv_time_ns=raw.recv_time_ns)
+                frame = decode_frame(raw.jpeg, raw.header, recv_time_ns=raw.recv_time_ns, gray=self.gray)
             except FrameError:
                 self.count_corrupt()
                 continue

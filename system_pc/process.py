@@ -148,7 +148,7 @@ class SystemPc:
         last_seq: int | None = None
         last_status = 0.0
         with (
-            open_frame_source(a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record) as source,
+            open_frame_source(a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record, gray=True) as source,
             SteeringSender.open(self.can_config) as sender,
             VehicleStateReceiver.open(self.can_config) as states,
         ):

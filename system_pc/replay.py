@@ -39,7 +39,7 @@ def replay(
     unusable = 0
     last_seq: int | None = None
     t0 = time.perf_counter()
-    with RecordingFrameSource(recording) as source:
+    with RecordingFrameSource(recording, gray=True) as source:  # as the System-PC decodes
         while not source.at_end and (max_frames <= 0 or len(actions) < max_frames):
             frame = source.read(timeout_s=0.0)
             if frame is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 import zlib
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -83,6 +84,17 @@ def test_round_trip_colour(image: np.ndarray, wire: tuple[bytes, bytes]) -> None
     assert frame.image.shape == image.shape and frame.image.dtype == np.uint8
     # JPEG is lossy, but at quality 85 the picture is the same picture
     assert np.abs(frame.image.astype(int) - image.astype(int)).mean() < 4.0
+
+
+def test_colour_frame_decoded_to_luma_on_request(image: np.ndarray, wire: tuple[bytes, bytes]) -> None:
+    jpeg, header = wire
+    frame = decode_frame(jpeg, header, gray=True)
+    assert frame.image.shape == (240, 320) and frame.header.channels == 3  # the header says what was sent
+    colour = decode_frame(jpeg, header).image
+    luma = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(int)
+    assert np.abs(frame.image.astype(int) - luma).max() <= 2  # the JPEG's own Y plane, not a recolouring
+    with pytest.raises(FrameError):
+        decode_frame(jpeg[: len(jpeg) // 2], header, gray=True)
 
 
 def test_round_trip_gray_and_flags() -> None:
