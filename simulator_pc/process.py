@@ -36,6 +36,7 @@ import numpy as np
 if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
+from bridge.realtime import policy_name, priority_arg, request_fifo
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
 from simulator_pc.simulation import SimConfig, Simulation
@@ -379,6 +380,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--zenoh-allow-remote", action="store_true", default=None, help="allow a non-loopback listen endpoint (two hosts)")
     p.add_argument("--watchdog-s", type=float)
     p.add_argument("--corrupt-fraction", type=float, help="fault injection: fraction of corrupted frames")
+    p.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), for real-time mode on a loaded host; 0 = default policy")
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     add_can_arguments(p)
     RunLogConfig.add_arguments(p)
@@ -391,6 +393,9 @@ def run_command(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in vars(args).items()}
     config = SimulatorPcConfig.resolve(args.config, overrides)
     can_config = config_from_args(args)
+    rt_problem = request_fifo(args.rt_priority)  # before any link opens: their threads inherit it
+    if rt_problem is not None:
+        print(f"simulator-pc: warning: {rt_problem}", file=sys.stderr, flush=True)
     runlog = _open_runlog(args)
     node = SimulatorPc(config, can_config, runlog)
     signal.signal(signal.SIGTERM, node.request_stop)
@@ -400,6 +405,7 @@ def run_command(args: argparse.Namespace) -> int:
     finally:
         if runlog is not None:
             runlog.close()
+    summary["scheduling"] = policy_name()
     print(
         f"simulator-pc: {summary['frames']} frames in {summary['wall_s']} s ({summary['mode']}), "
         f"{summary['episodes']} episodes, {summary['lockstep_timeouts']} lockstep timeouts, "

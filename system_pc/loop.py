@@ -36,6 +36,8 @@ class LoopConfig:
     zenoh_port: int = 0
     can_port: int = 0
     corrupt_fraction: float = 0.0
+    rt_priority: int = 0
+    """> 0: both PCs run under SCHED_FIFO at this priority (`bridge.realtime`)."""
     extra_system_args: tuple[str, ...] = ()
     extra_simulator_args: tuple[str, ...] = ()
     ready_timeout_s: float = 60.0
@@ -67,16 +69,17 @@ def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str)
         rr_sim += ["--rerun-connect", cfg.rerun_connect, "--rerun-recording-id", recording_id]
         rr_sys += ["--rerun-connect", cfg.rerun_connect, "--rerun-recording-id", recording_id]
     knowledge = cfg.knowledge or (run / "knowledge.db")
+    rt = [f"--rt-priority={cfg.rt_priority}"] if cfg.rt_priority else []
     return {
         "converter-box": _bin("converter-box") + ["--host", "127.0.0.1", "--port", str(can_port), "--log", str(run / "can.log"), "--json"],
         "simulator-pc": _bin("simulator-pc") + [
             "run", f"--mode={cfg.mode}", f"--track={cfg.track}", f"--vehicle={cfg.vehicle}",
             f"--noise={cfg.noise}", f"--seed={cfg.seed}", f"--zenoh-listen={zenoh}",
-            f"--corrupt-fraction={cfg.corrupt_fraction}", "--json", *can, *rr_sim, *cfg.extra_simulator_args,
+            f"--corrupt-fraction={cfg.corrupt_fraction}", "--json", *can, *rr_sim, *rt, *cfg.extra_simulator_args,
         ],
         "system-pc": _bin("system-pc") + [
             "run", "--video=zenoh", f"--zenoh-connect={zenoh}", f"--knowledge={knowledge}",
-            f"--max-actions={cfg.actions}", f"--seed={cfg.seed}", "--json", *can, *rr_sys, *cfg.extra_system_args,
+            f"--max-actions={cfg.actions}", f"--seed={cfg.seed}", "--json", *can, *rr_sys, *rt, *cfg.extra_system_args,
         ],
     }
 

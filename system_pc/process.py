@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import sys
 import threading
 import time
 import tomllib
@@ -30,6 +31,7 @@ if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
 from bridge.errors import FrameError
+from bridge.realtime import policy_name, priority_arg, request_fifo
 from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
@@ -304,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--progress-every", type=int, default=250, help="print 'progress N' every N actions")
     r.add_argument("--frame-timeout-s", type=float, default=0.04, help="wait this long for a frame before sending neutral")
     r.add_argument("--record", type=Path, help="record the arriving video (JPEG + headers) for `rlsteer replay`")
+    r.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), for real-time mode on a loaded host; 0 = default policy")
     r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     add_can_arguments(r)
     RunLogConfig.add_arguments(r)
@@ -316,6 +319,9 @@ def run_command(args: argparse.Namespace) -> int:
     if args.zenoh_connect is None:
         args.zenoh_connect = ["tcp/127.0.0.1:7447"]
     can_config = config_from_args(args)
+    rt_problem = request_fifo(args.rt_priority)  # before any link opens: their threads inherit it
+    if rt_problem is not None:
+        print(f"system-pc: warning: {rt_problem}", file=sys.stderr, flush=True)
     from bridge.runlog import RunLog, RunLogConfig
 
     rcfg = RunLogConfig.from_args(args, role="system")
@@ -330,6 +336,7 @@ def run_command(args: argparse.Namespace) -> int:
     finally:
         if runlog is not None:
             runlog.close()
+    summary["scheduling"] = policy_name()
     print(
         f"system-pc: {summary['actions']} actions in {summary['wall_s']} s ({summary['actions_per_s']} actions/s), "
         f"{summary['situations']} situations, {summary['video_corrupt']} corrupt frames, Smoothness {summary['smoothness']}"

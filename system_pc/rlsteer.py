@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from bridge.errors import BridgeError
+from bridge.realtime import priority_arg
 from system_pc.errors import SystemPcError
 
 
@@ -33,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     lp.add_argument("--no-rerun", action="store_true", help="do not write a rerun recording")
     lp.add_argument("--rerun-connect", help="also stream into a live rerun viewer at this URL")
     lp.add_argument("--corrupt-fraction", type=float, default=0.0, help="fault injection: fraction of corrupted frames")
+    lp.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run both PCs under SCHED_FIFO at this priority (real-time mode on a loaded host; needs root or CAP_SYS_NICE)")
     lp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     rp = sub.add_parser("replay", help="re-run the System-PC offline on a wire recording (system-pc run --record)")
     rp.add_argument("recording", type=Path)
@@ -67,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = LoopConfig(
             actions=args.actions, track=args.track, vehicle=args.vehicle, noise=args.noise, mode=args.mode,
             seed=args.seed, run_dir=args.run_dir, knowledge=args.knowledge, rerun=not args.no_rerun,
-            rerun_connect=args.rerun_connect, corrupt_fraction=args.corrupt_fraction,
+            rerun_connect=args.rerun_connect, corrupt_fraction=args.corrupt_fraction, rt_priority=args.rt_priority,
         )
         summary = run_loop(cfg, progress=sys.stderr.isatty())
         print_summary(summary, args.json)
