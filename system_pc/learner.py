@@ -35,9 +35,20 @@ from system_pc.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
 
 _SITUATIONS_PREFIX = "situations."
 
-DEFAULT_ACSD = AcsdConfig(lateral_bins=7, heading_bins=7, heading_range_rad=0.1)
-"""Steering needs both where the vehicle is and where it points: 7 lateral x 7 heading bins
-(heading over +-0.1 rad, about four times the heading estimate's p95 error)."""
+DEFAULT_ACSD = AcsdConfig(lateral_bins=1, heading_bins=1, curvature_bins=1, position_rows=1, position_bins=11)
+"""The paper's task (a) situations R1 .. R11: the road centre's column where the camera sees it
+on its nearest scan row (about 3 m ahead), in 11 classes. It tells where the road goes, not only
+where the vehicle is, so it damps the swing a rear-axle offset alone cannot. Measured through the
+real two-PC loop (gentle, svideo, 10,000 lockstep actions, greedy evaluation over 1,000 frames
+from the fixed start), against the earlier default of 7 lateral x 7 heading bins with a
+driving-angle reward term: these situations with the linear reward below left the road 0 times
+in each of the seeds 1-6 (mean |d| 0.18-0.45 m); the 7 x 7 default left it 5 and
+0 times on seeds 1-2 (mean |d| 1.3 and 1.8 m), 7 x 7 with the linear reward 2 and 1 times."""
+
+DEFAULT_REWARD = LateralRewardConfig(scale_m=1.5, exponent=1.0)
+"""Linear in |d|, -1 from 1.5 m (half a lane) outwards: measured on the lateral experiment
+(20,000 actions, gentle), the quadratic shape over the 3 m half width (r = 0.88 still at 0.74 m)
+left the greedy policy 0.74 m off the centre; this shape held 0.04 m."""
 
 
 @dataclass(frozen=True)
@@ -49,14 +60,13 @@ class LearnerConfig:
     ahead, enough to see where a heading leads; kNN value sharing over 5 neighbours spreads
     what one situation learns to the adjacent ones."""
     perception: PerceptionConfig = field(default_factory=lambda: PerceptionConfig(acsd=DEFAULT_ACSD))
-    reward: LateralRewardConfig = field(default_factory=LateralRewardConfig)
+    reward: LateralRewardConfig = DEFAULT_REWARD
     smoothness: SmoothnessConfig = field(default_factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250))
-    heading_weight: float = 1.0
-    """Weight of the driving-angle term of the reward (task (b)): the reward drops by
-    ``heading_weight * min(|heading| / heading_scale_rad, 1)^2``; 0 = the paper's pure lateral
-    reward. Measured in-process (svideo, 6,000 actions, two seeds): with 1.0 the vehicle left the
-    road ~7x less often while learning and the greedy policy kept it in both runs, where the
-    lateral reward alone did not."""
+    heading_weight: float = 0.0
+    """Weight of an optional driving-angle term of the reward: the reward drops by
+    ``heading_weight * min(|heading| / heading_scale_rad, 1)^2``. 0 (default) = the paper's pure
+    lateral reward; with the situations above it needs no help. (With 7 lateral x 7 heading
+    situations and the quadratic reward, 1.0 made the vehicle leave the road ~7x less often.)"""
     heading_scale_rad: float = 0.1
     k_neighbours: int = 5
     """Neighbours returned by the kNN search (logged; used for value sharing when agent.k_share > 1)."""
@@ -80,7 +90,7 @@ class LearnerConfig:
         return cls(
             agent=agent,
             perception=PerceptionConfig.from_mapping(_with_default_acsd(data.get("perception", {}))),
-            reward=LateralRewardConfig.from_mapping(data.get("reward", {})),
+            reward=_reward_from(data.get("reward", {}), base.reward),
             smoothness=smooth,
             k_neighbours=int(data.get("k_neighbours", base.k_neighbours)),
             new_situation_radius=float(data.get("new_situation_radius", base.new_situation_radius)),
@@ -99,6 +109,13 @@ class LearnerConfig:
             "seed": self.seed,
             "acsd": dict(self.perception.acsd.__dict__),
         }
+
+
+def _reward_from(table: Any, base: LateralRewardConfig) -> LateralRewardConfig:
+    """A [learner.reward] table on top of the learner's default reward shape."""
+    if not isinstance(table, Mapping):
+        return LateralRewardConfig.from_mapping(table)  # reports the type error
+    return LateralRewardConfig.from_mapping({**base.__dict__, **dict(table)})
 
 
 def _with_default_acsd(perception: Any) -> Any:

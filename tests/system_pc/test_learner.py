@@ -93,9 +93,8 @@ def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
 def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
     """The seeded, in-process version of the loop (svideo noise, JPEG), so the result is exact.
 
-    Measured: at this budget learning does not keep the road in every run (through the real
-    loop, 2 of 5 runs of 10,000 actions did); this seed does, exactly and every time, and so guards the whole
-    perception -> situation -> SARSA chain against regressions.
+    The real loop's end-to-end test holds the same property through the processes; this one is
+    exact and every time, and so guards the whole perception -> situation -> SARSA chain.
     """
     import cv2
 
