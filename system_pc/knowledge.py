@@ -73,6 +73,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -230,7 +231,8 @@ class KnowledgeSnapshot:
             steps = h[:, 0]
             if not np.all(np.isfinite(steps)) or not np.all(steps == np.round(steps)):
                 raise ValueError(f"history {name!r}: steps (column 0) must be integers")
-            history[name] = h
+            if len(h):  # an empty series has no rows in the file: it is not kept either
+                history[name] = h
         if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
             raise ValueError(f"seed must be an integer, got {self.seed!r}")
         config = dict(self.config)
@@ -302,6 +304,29 @@ def content_digest(snap: KnowledgeSnapshot) -> str:
 
 # --------------------------------------------------------------------------------------------
 # Loading
+
+
+_LEARNER_SERIES = ("smoothness", "tderr")
+"""The learning curves a System-PC always writes (possibly empty)."""
+
+
+def _digest_with_empty_series(snap: KnowledgeSnapshot, digest: str) -> bool:
+    """Files saved before the first update held empty learning curves in their digest, but no
+    rows for them: such a file is intact when the digest matches with those series put back."""
+    missing = [name for name in _LEARNER_SERIES if name not in snap.history]
+    for k in range(1, len(missing) + 1):
+        for names in itertools.combinations(missing, k):
+            digest_of = content_digest(_with_series(snap, {name: np.zeros((0, 2)) for name in names}))
+            if digest_of == digest:
+                return True
+    return False
+
+
+def _with_series(snap: KnowledgeSnapshot, extra: Mapping[str, np.ndarray]) -> KnowledgeSnapshot:
+    """``snap`` with extra (empty) series in its history, bypassing the constructor's pruning."""
+    clone = replace(snap)
+    object.__setattr__(clone, "history", {**dict(snap.history), **dict(extra)})
+    return clone
 
 
 def _fail(path: Path, why: str) -> KnowledgeError:
@@ -456,7 +481,7 @@ def _read(con: sqlite3.Connection, path: Path) -> KnowledgeSnapshot:
         )
     except ValueError as exc:
         raise _fail(path, f"damaged: {exc}") from None
-    if content_digest(snap) != digest:
+    if content_digest(snap) != digest and not _digest_with_empty_series(snap, digest):
         raise _fail(path, "damaged: content checksum mismatch (a stored value was altered)")
     return snap
 

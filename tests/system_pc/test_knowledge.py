@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import shutil
@@ -555,3 +556,41 @@ def test_stale_temp_of_a_dead_process_is_removed(tmp_path: Path) -> None:
     unrelated.write_bytes(b"x")
     save_knowledge(path, make_snapshot())
     assert not stale.exists() and live.exists() and unrelated.exists()
+
+
+@pytest.mark.parametrize("actions", [0, 1, 2])
+def test_a_learner_saved_before_its_first_updates_loads_again(tmp_path: Path, actions: int) -> None:
+    """Stopped within its first actions, a System-PC leaves empty learning curves: the file it
+    writes must load (it used to fail its own content checksum)."""
+    from simulator_pc.road import builtin_track
+    from simulator_pc.simulation import Simulation
+    from simulator_pc.vehicle import vehicle_preset
+    from system_pc.learner import Learner, LearnerConfig
+
+    learner = Learner(LearnerConfig.from_mapping({"seed": 4}))
+    sim = Simulation(builtin_track("gentle"), vehicle_preset("compact"))
+    sim.reset(np.random.default_rng(4))
+    for i in range(actions):
+        learner.step(sim.render(), episode_start=i == 0)
+    path = tmp_path / "kb.db"
+    save_knowledge(path, learner.snapshot())
+    again = load_knowledge(path)
+    assert again.counts.sum() == learner.agent.table.counts.sum() == max(0, actions - 1)
+    save_knowledge(path, again)  # and round-trips once more
+    assert load_knowledge(path).counts.sum() == again.counts.sum()
+
+
+def test_files_written_with_empty_learning_curves_in_their_digest_still_load(tmp_path: Path) -> None:
+    snap = make_snapshot()
+    legacy = dataclasses.replace(snap)
+    history = {k: v for k, v in snap.history.items() if k not in ("tderr", "smoothness")}
+    object.__setattr__(legacy, "history", {**history, "tderr": np.zeros((0, 2)), "smoothness": np.zeros((0, 2))})
+    path = tmp_path / "legacy.db"
+    save_knowledge(path, legacy)  # the digest covers two empty series that get no rows
+    loaded = load_knowledge(path)
+    np.testing.assert_array_equal(loaded.q, snap.q)
+    # a value really altered is still caught
+    with sqlite3.connect(path) as con:
+        con.execute("UPDATE qvalues SET q = q + 1 WHERE situation_id = 0 AND action = 0")
+    with pytest.raises(KnowledgeError, match="checksum"):
+        load_knowledge(path)
