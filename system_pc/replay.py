@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from bridge.sources import RecordingFrameSource
-from system_pc.errors import PerceptionInputError
+from system_pc.errors import KnowledgeError, PerceptionInputError
 from system_pc.knowledge import load_knowledge, save_knowledge
 from system_pc.learner import Learner, LearnerConfig
 
@@ -31,7 +31,12 @@ def replay(
     learn: bool = True,
     save_to: Path | None = None,
     max_frames: int = 0,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
+    if save_to is not None and learn and save_to.exists() and not overwrite:
+        same = knowledge is not None and knowledge.exists() and save_to.resolve() == knowledge.resolve()
+        if not same:  # learning on from a base and saving it back is resuming it
+            raise KnowledgeError(f"{save_to}: exists; a replay does not replace a knowledge base unless --overwrite is given")
     snapshot = load_knowledge(knowledge) if knowledge is not None else None
     learner = Learner(LearnerConfig.from_mapping({"seed": seed}), np.random.default_rng(seed), snapshot=snapshot, learn=learn)
     digest = hashlib.sha256()

@@ -18,12 +18,22 @@ from bridge.realtime import priority_arg
 from system_pc.errors import SystemPcError
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rlsteer", description="Learn to steer from evaluative feedback, seeing the road only through a camera.")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     lp = sub.add_parser("loop", help="run the two-PC learning loop locally and print a summary")
-    lp.add_argument("--actions", type=int, default=3000, help="actions the System-PC takes (default 3000)")
+    lp.add_argument("--actions", type=_positive_int, default=3000, help="actions the System-PC takes (default 3000)")
     lp.add_argument("--track", default="gentle")
     lp.add_argument("--vehicle", default="compact")
     lp.add_argument("--noise", default="svideo")
@@ -41,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--knowledge", type=Path, help="knowledge base to start from (read only)")
     rp.add_argument("--seed", type=int, default=0)
     rp.add_argument("--no-learn", action="store_true", help="evaluate greedily instead of learning")
-    rp.add_argument("--save", type=Path, help="write the knowledge learned during the replay here")
+    rp.add_argument("--save", type=Path, help="write the knowledge learned during the replay here (a new file, or --overwrite)")
+    rp.add_argument("--overwrite", action="store_true", help="let --save replace an existing knowledge base")
     rp.add_argument("--max-frames", type=int, default=0)
     rp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ex = sub.add_parser("experiment", help="run one of the paper's experiments in-process", add_help=False)
@@ -50,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["experiment"] and argv[1:] and argv[1] in ("-h", "--help"):
+        from system_pc.experiments import main as experiment_main
+
+        return int(experiment_main(argv[1:]))  # the experiments' own help
     args = build_parser().parse_args(argv)
     try:
         if args.command == "experiment":
@@ -59,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "replay":
             from system_pc.replay import replay
 
-            out = replay(args.recording, knowledge=args.knowledge, seed=args.seed, learn=not args.no_learn, save_to=args.save, max_frames=args.max_frames)
+            out = replay(args.recording, knowledge=args.knowledge, seed=args.seed, learn=not args.no_learn, save_to=args.save, max_frames=args.max_frames, overwrite=args.overwrite)
             print(f"rlsteer replay: {out['frames']} frames -> actions {out['actions_sha256'][:16]}..., {out['situations']} situations, {out['unusable_frames']} unusable")
             if args.json:
                 print(json.dumps(out))

@@ -208,3 +208,17 @@ def test_recorded_wire_traffic_replays_deterministically(tmp_path: Path) -> None
     assert a["frames"] >= 300 and a["unusable_frames"] == 0
     assert a["actions_sha256"] == b["actions_sha256"]  # same seed, same knowledge: same actions
     assert a["actions_sha256"] != c["actions_sha256"]  # exploration draws differ with the seed
+    # a replay never silently replaces a learned knowledge base
+    kb = tmp_path / "run" / "knowledge.db"
+    before = kb.read_bytes()
+    from system_pc.rlsteer import main as rlsteer_main
+
+    assert rlsteer_main(["replay", str(rec), "--save", str(kb), "--max-frames", "20"]) == 2
+    assert kb.read_bytes() == before
+    fresh = tmp_path / "replayed.db"
+    assert rlsteer_main(["replay", str(rec), "--save", str(fresh), "--max-frames", "20"]) == 0
+    assert load_knowledge(fresh).counts.sum() > 0
+    assert rlsteer_main(["replay", str(rec), "--save", str(fresh), "--max-frames", "20", "--overwrite"]) == 0
+    # learning on from a base and saving it back is resuming it
+    assert rlsteer_main(["replay", str(rec), "--knowledge", str(kb), "--save", str(kb), "--max-frames", "20"]) == 0
+    assert load_knowledge(kb).counts.sum() > 0

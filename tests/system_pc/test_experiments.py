@@ -458,3 +458,11 @@ def test_quick_experiment_writes_what_it_promises(
         tracks = {d["track"] for d in target["numbers"]["learned"]}
         assert len(tracks) == 2  # training track and an unseen one
         assert len(target["numbers"]["baseline"]) == 2
+
+
+def test_rlsteer_experiment_help_is_the_experiments_help(capsys: pytest.CaptureFixture[str]) -> None:
+    from system_pc.rlsteer import main as rlsteer_main
+
+    assert rlsteer_main(["experiment", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "usage: rlsteer experiment" in out and "--actions" in out
