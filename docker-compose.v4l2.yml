@@ -1,5 +1,6 @@
 # Override for a real framegrabber: the System-PC reads /dev/video0 instead of the zenoh channel.
-# `docker compose -f docker-compose.yml -f docker-compose.v4l2.yml up system-pc converter-box`
+# `docker compose -f docker-compose.yml -f docker-compose.v4l2.yml up --no-deps converter-box system-pc`
+# (--no-deps: no simulator-pc, the frames come from the framegrabber)
 services:
   system-pc:
     devices:

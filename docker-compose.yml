@@ -1,6 +1,7 @@
 # The two-PC loop: `docker compose up`. The service commands are the ones `rlsteer loop` runs
 # (system_pc/loop.py builds the same argument lists) and the end-to-end tests exercise.
-# Inside the compose network each service listens on its own service name, never 0.0.0.0.
+# Inside the compose network each service listens on its own service name (resolved to the
+# container's own address; `--allow-remote` / `--zenoh-allow-remote` opt in), never 0.0.0.0.
 #
 # Overrides (see README): docker-compose.socketcan.yml for a host with vcan0/can0
 # (network_mode: host and a one-shot privileged service creating vcan0), and
@@ -15,12 +16,12 @@ x-common: &common
   environment:
     CAN_INTERFACE: remote
     CAN_CHANNEL: ws://converter-box:54701/
-    RERUN_ANALYTICS: "0"
+    CI: "1"  # rerun analytics off (the image also ships a disabled rerun/analytics.json)
 
 services:
   converter-box:
     <<: *common
-    command: ["converter-box", "--host", "converter-box", "--port", "54701", "--log", "/data/recordings/can.log"]
+    command: ["converter-box", "--host", "converter-box", "--allow-remote", "--port", "54701", "--log", "/data/recordings/can.log"]
 
   simulator-pc:
     <<: *common

@@ -49,6 +49,7 @@ from typing import Any, Final
 import can
 from can_remote import RemoteServer
 
+from bridge.addresses import check_host
 from bridge.can_bus import DEFAULT_HUB_PORT, CanBusConfig, hub_url, open_bus
 from bridge.can_codec import CanCodec, Rejection, default_codec
 from bridge.errors import BridgeError, CanBusError, LinkConfigError
@@ -67,14 +68,17 @@ _CLOSE_WAIT_S: Final = 3.0
 class ConverterBoxConfig:
     """``host``/``port``: where the hub listens (port 0 = any free port);
     ``log_path``: CAN log file (format by suffix) or None; ``socketcan``: a SocketCAN channel
-    to bridge to, or None."""
+    to bridge to, or None; ``allow_remote``: let ``host`` be a non-loopback address or a host
+    name (a compose network, two hosts); a wildcard address is refused always (`bridge.addresses`)."""
 
     host: str = "127.0.0.1"
     port: int = DEFAULT_HUB_PORT
     log_path: Path | None = None
     socketcan: str | None = None
+    allow_remote: bool = False
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "host", check_host(self.host, allow_remote=self.allow_remote, what="converter-box --host"))
         if not 0 <= self.port <= 65535:
             raise LinkConfigError(f"port: must be 0..65535, got {self.port}")
         if self.log_path is not None:
@@ -477,7 +481,8 @@ def build_parser() -> argparse.ArgumentParser:
             "loopback, a traffic logger and an optional SocketCAN bridge."
         ),
     )
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; never a wildcard)")
+    parser.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host or a host name (compose network, two hosts)")
     parser.add_argument(
         "--port",
         type=int,
@@ -512,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(name).setLevel(level if args.debug else max(level, logging.WARNING))
     try:
         config = ConverterBoxConfig(
-            host=args.host, port=args.port, log_path=args.log, socketcan=args.socketcan
+            host=args.host, port=args.port, log_path=args.log, socketcan=args.socketcan, allow_remote=args.allow_remote
         )
         if args.duration_s is not None and not args.duration_s > 0:
             raise LinkConfigError(f"--duration-s must be > 0, got {args.duration_s}")

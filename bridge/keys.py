@@ -1,4 +1,4 @@
-"""Zenoh key expressions of rlsteer, in one place so both PCs agree on them (DESIGN.md)."""
+"""Zenoh key expressions of rlsteer, in one place so both PCs agree on them."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The zenoh video channel (and the small ground-truth telemetry channel beside it).
 
 Camera frames go out on ``rlsteer/<vehicle-id>/camera/jpeg`` with JPEG bytes as payload and the
-`bridge.frame` header as attachment. The contract (DESIGN.md):
+`bridge.frame` header as attachment. The contract:
 
 * **DROP congestion control**: a slow network or receiver never stalls the simulator; a frame
   that cannot be queued is dropped at the sender.

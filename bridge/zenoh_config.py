@@ -1,6 +1,6 @@
 """The one zenoh configuration helper: every rlsteer process opens its session here.
 
-Why one place: the network rule of the project (DESIGN.md) is that traffic stays on loopback
+Why one place: the network rule of the project (`bridge/addresses.py`, README) is that traffic stays on loopback
 unless a user explicitly configures otherwise. Zenoh's defaults do the opposite of what we want
 for that: a peer scouts with UDP multicast, gossips about other peers, and listens on every
 interface (``tcp/[::]:0``). This module turns all of that off and only ever opens the explicit
@@ -46,6 +46,7 @@ from typing import Any
 
 import zenoh
 
+from bridge.addresses import check_host, is_name, resolves_to_wildcard
 from bridge.errors import LinkConfigError, ZenohSessionError
 
 DEFAULT_PORT = 7447
@@ -54,16 +55,17 @@ DEFAULT_PORT = 7447
 DEFAULT_HOST = "127.0.0.1"
 
 _MODES = ("peer", "client", "router")
-_WILDCARDS = {ipaddress.ip_address("0.0.0.0"), ipaddress.ip_address("::")}
 
 
 def parse_endpoint(text: str, *, allow_remote: bool = False, what: str = "endpoint") -> str:
     """Validate one ``tcp/HOST:PORT`` endpoint and return it in canonical form.
 
-    Accepts ``tcp/127.0.0.1:7447``, ``127.0.0.1:7447`` (tcp implied) and ``tcp/[::1]:7447``.
-    Raises `LinkConfigError` naming the endpoint for anything else: another protocol, a host name,
-    a wildcard address, a missing or out-of-range port, or a non-loopback address without
-    ``allow_remote``.
+    Accepts ``tcp/127.0.0.1:7447``, ``127.0.0.1:7447`` (tcp implied) and ``tcp/[::1]:7447``;
+    with ``allow_remote`` also other addresses and host names (``tcp/simulator-pc:7447`` on a
+    compose network or between two hosts: names are resolved, and refused if they resolve to a
+    wildcard address, when the session opens). Raises `LinkConfigError` naming the endpoint for
+    anything else: another protocol, a wildcard address, a missing or out-of-range port, a
+    malformed name, or a non-loopback address or any name without ``allow_remote``.
     """
     if not isinstance(text, str) or not text.strip():
         raise LinkConfigError(f"{what}: expected 'tcp/HOST:PORT', got {text!r}")
@@ -92,20 +94,33 @@ def parse_endpoint(text: str, *, allow_remote: bool = False, what: str = "endpoi
         raise LinkConfigError(f"{what} {raw!r}: port {port_text!r} is not a number") from None
     if not 1 <= port <= 65535:
         raise LinkConfigError(f"{what} {raw!r}: port must be in 1..65535, got {port}")
-    try:
-        addr = ipaddress.ip_address(host)
-    except ValueError:
-        raise LinkConfigError(
-            f"{what} {raw!r}: host must be an IP literal such as 127.0.0.1, got {host!r}"
-        ) from None
-    if addr in _WILDCARDS:
-        raise LinkConfigError(f"{what} {raw!r}: wildcard addresses are never allowed")
-    if not addr.is_loopback and not allow_remote:
-        raise LinkConfigError(
-            f"{what} {raw!r}: {host} is not a loopback address (set allow_remote to use it)"
-        )
-    host_part = f"[{addr}]" if addr.version == 6 else str(addr)
+    canonical = check_host(host, allow_remote=allow_remote, what=f"{what} {raw!r}")
+    host_part = f"[{canonical}]" if ":" in canonical else canonical
     return f"tcp/{host_part}:{port}"
+
+
+def _named_host(endpoint: str) -> tuple[str, int] | None:
+    """(name, port) of a canonical endpoint whose host is a name, None for an IP literal."""
+    rest = endpoint.partition("/")[2]
+    if rest.startswith("["):
+        return None
+    host, _, port = rest.rpartition(":")
+    return (host, int(port)) if is_name(host) else None
+
+
+def check_names_resolve(config: ZenohConfig) -> None:
+    """Resolve every host name in ``config``: a listen name must resolve, and no name may resolve
+    to a wildcard address (a connect name that does not resolve yet is retried by zenoh)."""
+    for kind, endpoints in (("listen", config.listen), ("connect", config.connect)):
+        for endpoint in endpoints:
+            named = _named_host(endpoint)
+            if named is None:
+                continue
+            verdict = resolves_to_wildcard(*named)
+            if verdict is None and kind == "listen":
+                raise LinkConfigError(f"zenoh.listen {endpoint!r}: cannot resolve {named[0]!r}")
+            if verdict:
+                raise LinkConfigError(f"zenoh.{kind} {endpoint!r}: {named[0]!r} resolves to a wildcard address")
 
 
 def _endpoint_tuple(value: Any, *, name: str, allow_remote: bool) -> tuple[str, ...]:
@@ -300,6 +315,7 @@ def open_session(config: ZenohConfig | None = None) -> zenoh.Session:
     already in use, or any other failure of zenoh to start, raises `ZenohSessionError`.
     """
     cfg = config if config is not None else ZenohConfig.connector()
+    check_names_resolve(cfg)
     try:
         return zenoh.open(cfg.to_zenoh())
     except zenoh.ZError as exc:

@@ -398,3 +398,22 @@ def test_a_client_killed_mid_traffic_leaves_no_bus_behind_in_the_hub(procs: list
     # every client's hub-side bus was shut down; python-can warns about any that was not
     assert summary["hub_buses_after_stop"] == 0, summary
     assert "not properly shut down" not in err, err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--host", "0.0.0.0"], "wildcard addresses are never allowed"),
+        (["--host", "0.0.0.0", "--allow-remote"], "wildcard addresses are never allowed"),
+        (["--host", "::", "--allow-remote"], "wildcard addresses are never allowed"),
+        (["--host", "10.1.2.3"], "not a loopback address"),
+        (["--host", "converter-box"], "host names need allow_remote"),
+        (["--host", "bad_name", "--allow-remote"], "neither an IP address nor a host name"),
+    ],
+)
+def test_the_hub_never_listens_on_a_wildcard_and_remote_hosts_need_the_opt_in(
+    capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    assert main([*argv, "--port", "0", "--duration-s", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err

@@ -40,7 +40,7 @@ def test_good_endpoints(text: str, canonical: str) -> None:
         ("tcp/[::]:7447", "wildcard"),
         ("tcp/0.0.0.0:7447", "never"),
         ("tcp/192.168.1.2:7447", "not a loopback"),
-        ("tcp/localhost:7447", "IP literal"),
+        ("tcp/localhost:7447", "host names need allow_remote"),
         ("tcp/127.0.0.1", "explicit port"),
         ("tcp/127.0.0.1:0", "1..65535"),
         ("tcp/127.0.0.1:70000", "1..65535"),
@@ -179,3 +179,33 @@ def test_key_expressions() -> None:
     for bad in ("", "a/b", "*", "ego$", "x" * 65, "with space"):
         with pytest.raises(LinkConfigError):
             keys.camera(bad)
+
+
+def test_host_names_only_with_the_opt_in_and_only_well_formed() -> None:
+    assert parse_endpoint("tcp/Simulator-PC:7447", allow_remote=True) == "tcp/simulator-pc:7447"
+    assert parse_endpoint("sim.example.org:7447", allow_remote=True) == "tcp/sim.example.org:7447"
+    for bad in ("tcp/bad_name:1", "tcp/-x:1", "tcp/x-:1", "tcp/1.2.3:5", "tcp/a..b:1"):
+        with pytest.raises(LinkConfigError, match="neither an IP address nor a host name"):
+            parse_endpoint(bad, allow_remote=True)
+
+
+def test_names_are_resolved_when_the_session_opens(monkeypatch: pytest.MonkeyPatch) -> None:
+    from bridge import zenoh_config
+
+    check = zenoh_config.check_names_resolve
+    check(ZenohConfig(listen=("tcp/localhost:7447",), allow_remote=True))  # resolves to loopback
+    with pytest.raises(LinkConfigError, match="cannot resolve"):
+        check(ZenohConfig(listen=("tcp/no-such-host.invalid:7447",), allow_remote=True))
+    check(ZenohConfig(connect=("tcp/no-such-host.invalid:7447",), allow_remote=True))  # zenoh retries a connect
+    real = socket.getaddrinfo
+
+    def wildcard(host: str, *a: object, **k: object) -> object:
+        if host == "evil":
+            return [(socket.AF_INET, socket.SOCK_STREAM, 6, "", ("0.0.0.0", 7447))]
+        return real(host, *a, **k)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(socket, "getaddrinfo", wildcard)
+    with pytest.raises(LinkConfigError, match="wildcard"):
+        check(ZenohConfig(connect=("tcp/evil:7447",), allow_remote=True))
+    with pytest.raises(LinkConfigError, match="wildcard"):
+        zenoh_config.open_session(ZenohConfig(listen=("tcp/evil:7447",), allow_remote=True))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import shutil
 import subprocess
 from pathlib import Path
@@ -9,7 +10,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from bridge.can_bus import config_from_args
+from bridge.converter_box import ConverterBoxConfig
 from bridge.converter_box import build_parser as converter_parser
+from bridge.zenoh_config import ZenohConfig
 from simulator_pc.cli import build_parser as simulator_parser
 from system_pc.loop import LoopConfig, commands
 from system_pc.process import build_parser as system_parser
@@ -42,7 +46,21 @@ def test_compose_files_parse_and_their_commands_parse_too(files: tuple[str, ...]
     for name, parser in PARSERS.items():
         command = services[name]["command"]
         assert command[0] == name  # the console script of the same name
-        parser().parse_args(command[1:])  # every flag docker compose passes exists (SystemExit otherwise)
+        args = parser().parse_args(command[1:])  # every flag docker compose passes exists (SystemExit otherwise)
+        _links_accept(name, args, services[name].get("environment", {}))
+
+
+def _links_accept(name: str, args: argparse.Namespace, environment: dict[str, str]) -> None:
+    """The link configurations the service builds from its arguments are valid too (the
+    network rule: names only with the opt-in, never a wildcard), as the processes build them."""
+    if name == "converter-box":
+        ConverterBoxConfig(host=args.host, port=args.port, allow_remote=args.allow_remote)
+        return
+    if name == "simulator-pc":
+        ZenohConfig(listen=(args.zenoh_listen,), allow_remote=bool(args.zenoh_allow_remote))
+    elif args.video == "zenoh":
+        ZenohConfig(connect=tuple(args.zenoh_connect or ()), allow_remote=bool(args.zenoh_allow_remote))
+    config_from_args(args, env={k: str(v) for k, v in environment.items()})
 
 
 def test_compose_runs_the_commands_rlsteer_loop_runs() -> None:
@@ -59,7 +77,7 @@ def test_compose_runs_the_commands_rlsteer_loop_runs() -> None:
         if name != "converter-box":
             assert compose_cmd[1] == "run" and "run" in loop_cmd
         # the compose service uses the loop's own options (endpoints differ: service names there)
-        missing = flags(compose_cmd) - flags(loop_cmd) - {"--zenoh-allow-remote", "--rerun-recording-id"}
+        missing = flags(compose_cmd) - flags(loop_cmd) - {"--zenoh-allow-remote", "--allow-remote", "--rerun-recording-id"}
         assert not missing, f"{name}: compose passes options the loop never tests: {missing}"
 
 
