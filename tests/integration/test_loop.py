@@ -131,9 +131,11 @@ def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(loop_fact
     system.kill()  # SIGKILL: no goodbye, no final checkpoint
     t_kill = time.monotonic()  # CLOCK_MONOTONIC, as the simulator's `at` stamps
     fault = _fault_after(sim, t_kill - 0.2, lp.cfg.run_dir / "can.log")
-    # the watchdog (100 ms) trips within one evaluation interval of its deadline
+    # it is the watchdog that tripped: not before its 100 ms deadline, and soon after it (the
+    # exact 100 ms is held with an injected clock in tests/simulator_pc/test_eps.py; the bound
+    # here leaves room for a loaded two-core CI host's scheduling)
     ms = float(fault.split("for ")[1].split(" ms")[0])
-    assert 95.0 <= ms <= 160.0, fault
+    assert 95.0 <= ms <= 300.0, fault
     kb = lp.cfg.run_dir / "knowledge.db"
     before = load_knowledge(kb)
     assert before.counts.sum() >= 200
