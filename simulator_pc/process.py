@@ -5,7 +5,8 @@ with its header and publish it on the zenoh video channel; publish the ground-tr
 send VEHICLE_STATE on CAN; then apply the steering that came back over CAN through the EPS
 (checks, clamp, rate limit, watchdog) and step the vehicle.
 
-Modes (DESIGN.md, wire contracts):
+Modes (the wire contracts they rely on are in `bridge/frame.py`, the video header, and
+`bridge/can_codec.py` with `bridge/rlsteer.dbc`, the CAN messages):
 
 * ``lockstep``: frame N+1 is rendered only after the STEERING_CMD answering frame N arrived, or
   after ``lockstep_timeout_s`` (counted). The EPS runs on simulation time, so its watchdog
@@ -27,6 +28,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -36,6 +38,7 @@ import numpy as np
 if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
+from bridge.config_fields import field_types, shown, value_problem
 from bridge.realtime import policy_name, priority_arg, request_fifo
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
@@ -74,21 +77,20 @@ class SimulatorPcConfig:
     status_period_s: float = 0.5
 
     def __post_init__(self) -> None:
-        if self.mode not in ("lockstep", "realtime"):
-            raise ConfigError(f"mode must be 'lockstep' or 'realtime', got {self.mode!r}")
-        if not (1.0 <= self.fps <= 1000.0):
-            raise ConfigError(f"fps must be in [1, 1000], got {self.fps}")
-        if not (0.0 <= self.corrupt_fraction <= 1.0):
-            raise ConfigError(f"corrupt_fraction must be in [0, 1], got {self.corrupt_fraction}")
-        if self.vehicle not in PRESETS:
-            raise ConfigError(f"vehicle must be one of {', '.join(PRESETS)}, got {self.vehicle!r}")
-        if not (1 <= self.jpeg_quality <= 100):
-            raise ConfigError(f"jpeg_quality must be in [1, 100], got {self.jpeg_quality}")
+        for f in fields(self):
+            problem = _field_problem(f.name, getattr(self, f.name))
+            if problem is not None:
+                raise ConfigError(f"simulator.{f.name}: {problem}")
 
     @classmethod
     def resolve(cls, toml_path: str | None, overrides: dict[str, Any]) -> SimulatorPcConfig:
+        """Defaults < the file's [simulator] table < command-line values (None = not given).
+
+        Every value is checked against its field's type and range before the config is built:
+        a bad one is a `ConfigError` naming where it came from, the field and the problem.
+        """
         values: dict[str, Any] = {}
-        names = {f.name: f for f in fields(cls)}
+        names = {f.name for f in fields(cls)}
         if toml_path:
             try:
                 data = tomllib.loads(Path(toml_path).read_text(encoding="utf-8"))
@@ -96,16 +98,83 @@ class SimulatorPcConfig:
                 raise ConfigError(f"{toml_path}: cannot read config: {exc}") from exc
             table = data.get("simulator", {})
             if not isinstance(table, dict):
-                raise ConfigError(f"{toml_path}: [simulator] must be a table")
+                raise ConfigError(f"{toml_path}: [simulator] must be a table, got {shown(table)}")
             for key, value in table.items():
                 if key not in names:
-                    raise ConfigError(f"{toml_path}: unknown field 'simulator.{key}'")
+                    raise ConfigError(f"{toml_path}: unknown field 'simulator.{key}'; known: {', '.join(sorted(names))}")
+                problem = _field_problem(key, value)
+                if problem is not None:
+                    raise ConfigError(f"{toml_path}: simulator.{key}: {problem}")
                 values[key] = value
-        values.update({k: v for k, v in overrides.items() if v is not None and k in names})
-        try:
-            return cls(**values)
-        except TypeError as exc:
-            raise ConfigError(str(exc)) from exc
+        for key, value in overrides.items():
+            if value is None or key not in names:
+                continue
+            problem = _field_problem(key, value)
+            if problem is not None:
+                raise ConfigError(f"command line: simulator.{key}: {problem}")
+            values[key] = value
+        return cls(**values)
+
+
+def _positive(value: float) -> str | None:
+    return None if value > 0 else f"must be > 0, got {value}"
+
+
+def _camera_problem(**kwargs: Any) -> str | None:
+    from simulator_pc.camera import CameraConfig
+    from simulator_pc.errors import CameraConfigError
+
+    try:
+        CameraConfig(**kwargs)
+    except CameraConfigError as exc:
+        return str(exc)
+    return None
+
+
+def _noise_problem(name: str) -> str | None:
+    from bridge.noise import PRESETS as NOISE_PRESETS
+
+    return None if name in NOISE_PRESETS else f"unknown noise preset {name!r}; one of {', '.join(sorted(NOISE_PRESETS))}"
+
+
+def _vehicle_id_problem(vehicle_id: str) -> str | None:
+    from bridge.errors import LinkConfigError
+    from bridge.keys import check_vehicle_id
+
+    try:
+        check_vehicle_id(vehicle_id)
+    except LinkConfigError as exc:
+        return str(exc)
+    return None
+
+
+_RANGES: dict[str, Callable[[Any], str | None]] = {
+    "track": lambda v: None if v else "must name a built-in track or a track file",
+    "vehicle": lambda v: None if v in PRESETS else f"must be one of {', '.join(PRESETS)}, got {v!r}",
+    "mode": lambda v: None if v in ("lockstep", "realtime") else f"must be 'lockstep' or 'realtime', got {v!r}",
+    "fps": lambda v: None if 1.0 <= v <= 1000.0 else f"must be in [1, 1000], got {v}",
+    "lockstep_timeout_s": _positive,
+    "noise": _noise_problem,
+    "jpeg_quality": lambda v: None if 1 <= v <= 100 else f"must be in [1, 100], got {v}",
+    "seed": lambda v: None if v >= 0 else f"must be >= 0, got {v}",
+    "width_px": lambda v: _camera_problem(width_px=v),
+    "height_px": lambda v: _camera_problem(height_px=v),
+    "color": lambda v: _camera_problem(color=v),
+    "max_frames": lambda v: None if v >= 0 else f"must be >= 0 (0 = until signalled), got {v}",
+    "vehicle_id": _vehicle_id_problem,
+    "watchdog_s": _positive,
+    "corrupt_fraction": lambda v: None if 0.0 <= v <= 1.0 else f"must be in [0, 1], got {v}",
+    "status_period_s": _positive,
+}
+"""Range checks per field of `SimulatorPcConfig`, run once the value has the field's type."""
+
+
+def _field_problem(name: str, value: Any) -> str | None:
+    """What is wrong with ``value`` for the `SimulatorPcConfig` field ``name`` (type, then range)."""
+    problem = value_problem(value, field_types(SimulatorPcConfig)[name])
+    if problem is None and name in _RANGES:
+        problem = _RANGES[name](value)
+    return problem
 
 
 def _percentile(values: list[float], q: float) -> float | None:

@@ -60,6 +60,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
+from bridge.config_fields import named_problem, shown
 from simulator_pc.errors import TrackFileError
 
 FloatArray = NDArray[np.float64]
@@ -69,6 +70,11 @@ FloatArray = NDArray[np.float64]
 SAMPLE_SPACING_M = 0.25
 
 BUILTIN_TRACKS = ("gentle", "mixed", "twisty")
+
+#: Longest course [m], and so longest segment, a track file or the generator may ask for:
+#: 100 km is 400,000 centreline samples (a few MB); far beyond it a typo like ``length_m = 1e12``
+#: would try to allocate terabytes.
+MAX_TRACK_LENGTH_M = 100_000.0
 
 
 @dataclass(frozen=True)
@@ -385,8 +391,8 @@ class GeneratorConfig:
     closed: bool = True
 
     def __post_init__(self) -> None:
-        if not (50.0 <= self.length_m <= 100_000.0):
-            raise ValueError(f"length_m must be in [50, 100000], got {self.length_m}")
+        if not (50.0 <= self.length_m <= MAX_TRACK_LENGTH_M):
+            raise ValueError(f"length_m must be in [50, {MAX_TRACK_LENGTH_M:.0f}], got {self.length_m}")
         if not (0.0 < self.max_curvature_1pm <= 0.2):
             raise ValueError(f"max_curvature_1pm must be in (0, 0.2], got {self.max_curvature_1pm}")
         if self.max_curvature_rate_1pm2 <= 0:
@@ -439,32 +445,42 @@ def generate_road(config: GeneratorConfig, **kwargs: Any) -> Road:
 
 
 # -- track files ----------------------------------------------------------------------------
-def _field(table: dict[str, Any], key: str, path: Path, where: str, kind: type, default: Any = ...) -> Any:
+def _field(table: Any, key: str, path: Path, where: str, kind: Any, default: Any = ...) -> Any:
+    """``table[key]`` checked against ``kind`` (`bridge.config_fields` rules: a float field takes
+    an integer too, only finite values, a bool field only true/false); integers come back as
+    floats for float fields."""
+    if not isinstance(table, dict):
+        raise TrackFileError(f"{path}: field '{where.rstrip('.')}' must be a table, got {shown(table)}")
     if key not in table:
         if default is ...:
             raise TrackFileError(f"{path}: field '{where}{key}' is missing")
         return default
     value = table[key]
-    if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
-        raise TrackFileError(
-            f"{path}: field '{where}{key}' must be {kind.__name__}, got {type(value).__name__} {value!r}"
-        )
-    return value
+    problem = named_problem(value, kind, f"{where}{key}")
+    if problem is not None:
+        raise TrackFileError(f"{path}: field '{problem[0]}': {problem[1]}")
+    return float(value) if kind is float else value
 
 
 def _segments_to_curvature(segments: list[Any], path: Path) -> FloatArray:
     ds = SAMPLE_SPACING_M
     parts: list[FloatArray] = [np.zeros(1)]
+    total = 0.0
     for i, seg in enumerate(segments):
         where = f"segment[{i}]."
         if not isinstance(seg, dict):
             raise TrackFileError(f"{path}: field 'segment[{i}]' must be a table")
         kind = _field(seg, "kind", path, where, str)
         length = _field(seg, "length_m", path, where, float)
-        if length <= 0:
-            raise TrackFileError(f"{path}: field '{where}length_m' must be > 0, got {length}")
+        if not (0 < length <= MAX_TRACK_LENGTH_M):
+            raise TrackFileError(
+                f"{path}: field '{where}length_m' must be > 0 and <= {MAX_TRACK_LENGTH_M:.0f} m, got {length}"
+            )
+        total += length
+        if total > MAX_TRACK_LENGTH_M:
+            raise TrackFileError(
+                f"{path}: field '{where}length_m': the segments add up to more than {MAX_TRACK_LENGTH_M:.0f} m"
+            )
         n = max(1, int(round(length / ds)))
         if kind == "straight":
             k = np.zeros(n)
@@ -491,6 +507,15 @@ def _segments_to_curvature(segments: list[Any], path: Path) -> FloatArray:
 
 def parse_track(data: dict[str, Any], path: Path) -> Road:
     """Build a road from the parsed TOML of a track file (see the module docstring)."""
+    road = _parse_track(data, path)
+    if not (0.0 <= road.start_s_m <= road.length_m):
+        raise TrackFileError(
+            f"{path}: field 'track.start_s_m' must be in [0, {road.length_m:.1f}] (the course length), got {road.start_s_m}"
+        )
+    return road
+
+
+def _parse_track(data: dict[str, Any], path: Path) -> Road:
     track = data.get("track")
     if not isinstance(track, dict):
         raise TrackFileError(f"{path}: table '[track]' is missing")
@@ -542,9 +567,20 @@ def parse_track(data: dict[str, Any], path: Path) -> Road:
         )
     if way == "centreline":
         cl = data["centreline"]
-        pts = _field(cl, "points_m", path, "centreline.", list)
+        pts = _field(cl, "points_m", path, "centreline.", list[list[float]])
         try:
             arr = np.asarray(pts, dtype=np.float64)
+        except (ValueError, TypeError) as exc:
+            raise TrackFileError(f"{path}: field 'centreline.points_m': must be [x, y] pairs of numbers: {exc}") from exc
+        if not np.all(np.isfinite(arr)):
+            raise TrackFileError(f"{path}: field 'centreline.points_m': every coordinate must be a finite number")
+        if arr.ndim == 2 and arr.shape[1] == 2 and len(arr) > 1:
+            polyline = float(np.sum(np.hypot(*np.diff(np.vstack([arr, arr[:1]]) if closed else arr, axis=0).T)))
+            if polyline > MAX_TRACK_LENGTH_M:
+                raise TrackFileError(
+                    f"{path}: field 'centreline.points_m': the points span {polyline:.0f} m, more than {MAX_TRACK_LENGTH_M:.0f} m"
+                )
+        try:
             return Road.from_points(arr, closed=closed, **kw)
         except (ValueError, TypeError) as exc:
             raise TrackFileError(f"{path}: field 'centreline.points_m': {exc}") from exc

@@ -152,7 +152,7 @@ points_m = [[0, 0], [100, 0], [100, 80], [0, 80]]
     [
         ("[track]\nclosed = true\n", "exactly one way"),
         ("closed = true\n", "'[track]' is missing"),
-        ("[track]\nclosed = 'yes'\n[[segment]]\nkind='straight'\nlength_m=5\n", "'track.closed' must be bool"),
+        ("[track]\nclosed = 'yes'\n[[segment]]\nkind='straight'\nlength_m=5\n", "'track.closed': expected true or false, got 'yes'"),
         ("[track]\nclosed = false\n[[segment]]\nkind='spiral'\nlength_m=5\n", "'segment[0].kind'"),
         ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=5\n", "'segment[0].radius_m' is missing"),
         ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=-5\n", "'segment[0].length_m' must be > 0"),
@@ -160,6 +160,23 @@ points_m = [[0, 0], [100, 0], [100, 80], [0, 80]]
         ("[track]\nclosed = true\nlane_width_m = 0.5\n[generator]\nseed=1\n", "lane_width_m"),
         ("[track]\nclosed = true\n[marks]\nwidth_m = 5.0\n[generator]\nseed=1\n", "table 'marks'"),
         ("[track\nclosed = true\n", "not valid TOML"),
+        # non-finite and absurd lengths: no OverflowError, no terabyte allocation
+        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=inf\n", "'segment[0].length_m': expected a finite number, got inf"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=nan\n", "'segment[0].length_m': expected a finite number, got nan"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=1e12\n", "'segment[0].length_m' must be > 0 and <= 100000 m"),
+        ("[track]\nclosed = false\n" + "[[segment]]\nkind='straight'\nlength_m=60000\n" * 2, "'segment[1].length_m': the segments add up to more than 100000 m"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius_m=nan\n", "'segment[0].radius_m': expected a finite number"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='clothoid'\nlength_m=10\ncurvature_start_1pm=0\ncurvature_end_1pm=nan\n", "'segment[0].curvature_end_1pm'"),
+        ("[track]\nclosed = false\nx0_m = inf\n[[segment]]\nkind='straight'\nlength_m=10\n", "'track.x0_m': expected a finite number"),
+        ("segment = [5]\n[track]\nclosed = false\n", "'segment[0]' must be a table"),
+        ("centreline = 5\n[track]\nclosed = true\n", "'centreline' must be a table, got 5"),
+        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, 'a'], [0, 100]]\n", "'centreline.points_m[1][1]': expected a number, got 'a'"),
+        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, inf], [0, 100]]\n", "'centreline.points_m[1][1]': expected a finite number"),
+        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [1e9, 0], [0, 1e9]]\n", "more than 100000 m"),
+        ("[track]\nclosed = true\n[generator]\nlength_m = inf\n", "'generator.length_m': expected a finite number"),
+        ("[track]\nclosed = true\n[generator]\nlength_m = 1e12\n", "length_m must be in [50, 100000]"),
+        ("[track]\nclosed = true\nstart_s_m = -3.0\n[generator]\nseed = 1\n", "'track.start_s_m' must be in [0,"),
+        ("[track]\nclosed = true\n[marks]\ndash_m = inf\n[generator]\nseed = 1\n", "'marks.dash_m': expected a finite number"),
     ],
 )
 def test_malformed_track_files_name_file_field_and_problem(tmp_path: Path, text: str, needle: str) -> None:
