@@ -17,13 +17,14 @@ and the configuration; a `Learner` built from it resumes where it stopped.
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from bridge.config_fields import shown, table_problem
 from system_pc.acsd import AcsdConfig
 from system_pc.agent import Agent, AgentConfig
 from system_pc.errors import ConfigError, KnowledgeError
@@ -77,12 +78,24 @@ class LearnerConfig:
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any]) -> LearnerConfig:
+        """Build from a [learner] table; the sub-tables go on top of the learner's defaults.
+
+        Every value is first checked against its field's type, sub-tables included
+        (`bridge.config_fields`), then the learner's own ranges: a bad one is a `ConfigError`
+        naming the field (``learner.perception.acsd.lateral_bins: expected an integer, got 'x'``).
+        """
         if not isinstance(data, Mapping):
-            raise ConfigError(f"learner config must be a table, got {type(data).__name__}")
-        known = {"agent", "perception", "reward", "smoothness", "k_neighbours", "new_situation_radius", "situation_capacity", "seed", "heading_weight", "heading_scale_rad"}
-        unknown = sorted(set(data) - known)
+            raise ConfigError(f"learner: expected a table, got {shown(data)}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(str(k) for k in data if k not in known)
         if unknown:
-            raise ConfigError(f"learner config: unknown field(s) {', '.join(unknown)}")
+            raise ConfigError(f"learner: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        problem = table_problem(cls, data)
+        if problem is not None:
+            raise ConfigError(f"learner.{problem[0]}: {problem[1]}")
+        for name, check in _RANGES.items():
+            if name in data and (why := check(data[name])) is not None:
+                raise ConfigError(f"learner.{name}: {why}, got {data[name]!r}")
         base = cls()
         agent = AgentConfig.from_mapping({**base.agent.to_mapping(), **dict(data.get("agent", {}))})
         smooth_map = dict(data.get("smoothness", {}))
@@ -111,6 +124,17 @@ class LearnerConfig:
         }
 
 
+_RANGES: dict[str, Callable[[Any], str | None]] = {
+    "heading_weight": lambda v: None if v >= 0 else "must be >= 0",
+    "heading_scale_rad": lambda v: None if v > 0 else "must be > 0",
+    "k_neighbours": lambda v: None if v >= 1 else "must be >= 1",
+    "new_situation_radius": lambda v: None if v >= 0 else "must be >= 0",
+    "situation_capacity": lambda v: None if v >= 1 else "must be >= 1",
+    "seed": lambda v: None if v >= 0 else "must be >= 0",
+}
+"""Ranges of `LearnerConfig`'s own scalar fields (the sub-configs check theirs), once typed."""
+
+
 def _reward_from(table: Any, base: LateralRewardConfig) -> LateralRewardConfig:
     """A [learner.reward] table on top of the learner's default reward shape."""
     if not isinstance(table, Mapping):
@@ -119,7 +143,8 @@ def _reward_from(table: Any, base: LateralRewardConfig) -> LateralRewardConfig:
 
 
 def _with_default_acsd(perception: Any) -> Any:
-    if not isinstance(perception, Mapping):
+    """A [learner.perception] table whose acsd settings go on top of `DEFAULT_ACSD`."""
+    if not isinstance(perception, Mapping) or not isinstance(perception.get("acsd", {}), Mapping):
         return perception  # PerceptionConfig.from_mapping reports the type error
     acsd = {**DEFAULT_ACSD.__dict__, **dict(perception.get("acsd", {}))}
     return {**dict(perception), "acsd": acsd}

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,6 +31,7 @@ import numpy as np
 if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
+from bridge.config_fields import shown
 from bridge.errors import FrameError
 from bridge.realtime import policy_name, priority_arg, request_fifo
 from system_pc.errors import ConfigError, PerceptionInputError
@@ -119,16 +121,25 @@ class SystemPc:
         table: dict[str, Any] = {}
         if a.config:
             try:
-                table = dict(tomllib.loads(Path(a.config).read_text(encoding="utf-8")).get("learner", {}))
+                learner_table = tomllib.loads(Path(a.config).read_text(encoding="utf-8")).get("learner", {})
             except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
                 raise ConfigError(f"{a.config}: cannot read config: {exc}") from exc
+            if not isinstance(learner_table, Mapping):
+                raise ConfigError(f"{a.config}: learner: expected a table, got {shown(learner_table)}")
+            table = dict(learner_table)
         overrides = {k: v for k, v in (("alpha", a.alpha), ("gamma", a.gamma), ("epsilon", a.epsilon)) if v is not None}
-        table["agent"] = {**dict(table.get("agent", {})), **overrides}
+        agent_table = table.get("agent", {})
+        if overrides and isinstance(agent_table, Mapping):  # a non-table is reported by from_mapping
+            table["agent"] = {**dict(agent_table), **overrides}
         table["seed"] = a.seed
+        try:  # the command line's values alone first, so a bad one is not blamed on the file
+            LearnerConfig.from_mapping({"agent": overrides, "seed": a.seed})
+        except ValueError as exc:
+            raise ConfigError(f"command line: {exc}") from exc
         try:
             config = LearnerConfig.from_mapping(table)
         except ValueError as exc:
-            raise ConfigError(f"{a.config or 'learner config'}: {exc}") from exc
+            raise ConfigError(f"{a.config or 'command line'}: {exc}") from exc
         learner = Learner(config, np.random.default_rng(a.seed), snapshot=snapshot, learn=not a.no_learn)
         self.resumed_updates = int(snapshot.counts.sum()) if snapshot is not None else 0
         self.resumed_situations = snapshot.n_states if snapshot is not None else 0

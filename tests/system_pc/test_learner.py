@@ -90,6 +90,36 @@ def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
         LearnerConfig.from_mapping(bad)
 
 
+@pytest.mark.parametrize(
+    ("bad", "message"),
+    [
+        (3, "learner: expected a table, got 3"),
+        ({"agent": 3}, "learner.agent: expected a table, got 3"),
+        ({"perception": {"acsd": 5}}, "learner.perception.acsd: expected a table, got 5"),
+        ({"smoothness": 5}, "learner.smoothness: expected a table, got 5"),
+        ({"heading_weight": "x"}, "learner.heading_weight: expected a number, got 'x'"),
+        ({"heading_weight": True}, "learner.heading_weight: expected a number, got True"),
+        ({"heading_weight": -1.0}, "learner.heading_weight: must be >= 0, got -1.0"),
+        ({"k_neighbours": "x"}, "learner.k_neighbours: expected an integer, got 'x'"),
+        ({"situation_capacity": 0}, "learner.situation_capacity: must be >= 1, got 0"),
+        ({"seed": 1.5}, "learner.seed: expected an integer, got 1.5"),
+        ({"perception": {"camera": {"homography": [1.0, "a"]}}}, "learner.perception.camera.homography[1]: expected a number, got 'a'"),
+        ({"agent": {"epsilon_final": "x"}}, "learner.agent.epsilon_final: expected a number, got 'x'"),
+    ],
+)
+def test_mistyped_config_names_the_field(bad: object, message: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        LearnerConfig.from_mapping(bad)  # type: ignore[arg-type]
+    assert str(err.value) == message
+
+
+def test_well_typed_config_is_accepted_with_integers_for_floats() -> None:
+    config = LearnerConfig.from_mapping(
+        {"heading_weight": 1, "k_neighbours": 3, "agent": {"alpha": 0.5, "epsilon_final": None}, "perception": {"acsd": {"lateral_bins": 5}}}
+    )
+    assert (config.heading_weight, config.k_neighbours, config.agent.alpha, config.perception.acsd.lateral_bins) == (1.0, 3, 0.5, 5)
+
+
 def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
     """The seeded, in-process version of the loop (svideo noise, JPEG), so the result is exact.
 
@@ -108,7 +138,9 @@ def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
         noisy, _ = link.apply(image)
         ok, jpeg = cv2.imencode(".jpg", noisy, [cv2.IMWRITE_JPEG_QUALITY, 85])
         assert ok
-        return cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+        decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)
+        assert decoded is not None
+        return decoded
 
     def run(learner: Learner, n: int, random_start: bool, seed: int) -> tuple[int, float]:
         sim = Simulation(road, params)

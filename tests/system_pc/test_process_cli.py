@@ -51,3 +51,64 @@ def test_rlsteer_replay_of_a_foreign_file(tmp_path: Path, capsys: pytest.Capture
     bogus.write_bytes(b"\x00" * 100)
     assert rlsteer_main(["replay", str(bogus)]) == 2
     assert "Traceback" not in capsys.readouterr().err
+
+
+_SYSTEM_ARGS = ["--video", "file:///nonexistent", "--can-interface", "virtual", "--can-channel", "cfg-test"]
+
+
+def _one_line_error(err: str, *needles: str) -> None:
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("learner = 3\n", "learner: expected a table, got 3"),
+        ("[learner]\nagent = 3\n", "learner.agent: expected a table, got 3"),
+        ("[learner]\nperception = { acsd = 5 }\n", "learner.perception.acsd: expected a table, got 5"),
+        ("[learner]\nperception = 5\n", "learner.perception: expected a table, got 5"),
+        ("[learner]\nsmoothness = 5\n", "learner.smoothness: expected a table, got 5"),
+        ("[learner]\nreward = 'linear'\n", "learner.reward: expected a table, got 'linear'"),
+        ('[learner]\nheading_weight = "x"\n', "learner.heading_weight: expected a number, got 'x'"),
+        ('[learner]\nheading_scale_rad = "x"\n', "learner.heading_scale_rad: expected a number, got 'x'"),
+        ('[learner]\nk_neighbours = "x"\n', "learner.k_neighbours: expected an integer, got 'x'"),
+        ("[learner]\nk_neighbours = 2.5\n", "learner.k_neighbours: expected an integer, got 2.5"),
+        ("[learner]\nk_neighbours = 0\n", "learner.k_neighbours: must be >= 1, got 0"),
+        ('[learner]\nnew_situation_radius = "x"\n', "learner.new_situation_radius: expected a number, got 'x'"),
+        ('[learner]\nsituation_capacity = "x"\n', "learner.situation_capacity: expected an integer, got 'x'"),
+        ("[learner]\nheading_weight = nan\n", "learner.heading_weight: expected a finite number, got nan"),
+        ('[learner]\nagent = { alpha = "x" }\n', "learner.agent.alpha: expected a number, got 'x'"),
+        ("[learner]\nperception = { acsd = { lateral_bins = 'x' } }\n", "learner.perception.acsd.lateral_bins: expected an integer, got 'x'"),
+        ("[learner]\nperception = { acsd = { quantise = 'no' } }\n", "learner.perception.acsd.quantise: expected true or false, got 'no'"),
+        ("[learner]\nsmoothness = { lam = 'x' }\n", "learner.smoothness.lam: expected a number, got 'x'"),
+        ("[learner]\nspeed = 3\n", "learner: unknown field(s) speed"),
+        ("[learner\n", "cannot read config"),
+    ],
+)
+def test_system_pc_names_file_field_and_problem_of_a_malformed_config(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
+) -> None:
+    cfg = tmp_path / "l.toml"
+    cfg.write_text(text, encoding="utf-8")
+    assert system_main(["run", "--config", str(cfg), *_SYSTEM_ARGS]) == 2
+    _one_line_error(capsys.readouterr().err, f"{cfg}: {message}")
+
+
+def test_system_pc_rejects_a_binary_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "l.toml"
+    cfg.write_bytes(b"\xbd\xff\x00\x01" * 8)
+    assert system_main(["run", "--config", str(cfg), *_SYSTEM_ARGS]) == 2
+    _one_line_error(capsys.readouterr().err, f"{cfg}: cannot read config")
+
+
+def test_system_pc_blames_a_bad_flag_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "l.toml"
+    cfg.write_text("[learner]\nagent = { gamma = 0.9 }\n", encoding="utf-8")
+    assert system_main(["run", "--config", str(cfg), "--alpha", "7", *_SYSTEM_ARGS]) == 2
+    _one_line_error(capsys.readouterr().err, "command line:", "alpha")
+    assert system_main(["run", "--seed", "-1", *_SYSTEM_ARGS]) == 2
+    _one_line_error(capsys.readouterr().err, "command line: learner.seed: must be >= 0")
