@@ -1,7 +1,7 @@
 """Which CAN bus to open, from configuration, and opening it.
 
-The bus is chosen by configuration only, never by a code change (DESIGN.md, "CAN on machines
-without SocketCAN"). Precedence, resolved in one place (:meth:`CanBusConfig.resolve`):
+The bus is chosen by configuration only, never by a code change (README, "A real framegrabber
+and real CAN"). Precedence, resolved in one place (:meth:`CanBusConfig.resolve`):
 
     defaults  <  TOML file ``[can]`` table  <  environment  <  command line
 
@@ -39,7 +39,7 @@ import re
 import socket
 import threading
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Final
@@ -47,6 +47,7 @@ from urllib.parse import urlsplit
 
 import can
 
+from bridge.config_fields import shown
 from bridge.errors import CanBusError, LinkConfigError
 
 DEFAULT_HUB_PORT: Final = 54701
@@ -103,20 +104,8 @@ class CanBusConfig:
 
     def __post_init__(self) -> None:
         _check_interface(self.interface)
-        if not isinstance(self.channel, str) or not self.channel:
-            raise LinkConfigError(f"can.channel: must be a non-empty string, got {self.channel!r}")
-        if self.interface == "remote":
-            _check_hub_url(self.channel)
-        elif self.interface == "socketcan" and not _IFNAME.match(self.channel):
-            raise LinkConfigError(
-                f"can.channel: {self.channel!r} is not a network interface name (like can0, vcan0)"
-            )
-        if isinstance(self.bitrate, bool) or not isinstance(self.bitrate, int):
-            raise LinkConfigError(f"can.bitrate: must be an integer [bit/s], got {self.bitrate!r}")
-        if not _MIN_BITRATE <= self.bitrate <= _MAX_BITRATE:
-            raise LinkConfigError(
-                f"can.bitrate: {self.bitrate} bit/s outside {_MIN_BITRATE}..{_MAX_BITRATE}"
-            )
+        _check_channel(self.interface, self.channel)
+        _check_bitrate(self.bitrate)
 
     # ------------------------------------------------------------------ derived
 
@@ -166,6 +155,8 @@ class CanBusConfig:
         ``env`` defaults to ``os.environ``; pass ``{}`` to ignore the environment.
         ``interface``/``channel``/``bitrate`` are the command-line values (None = not given).
         ``layers`` (used by :meth:`from_mapping`) replaces the TOML layer.
+        A bad value is a `LinkConfigError` naming the layer it came from (the file,
+        ``environment``, ``command line``), the field and the problem.
         """
         stack: list[tuple[str, Mapping[str, Any]]] = []
         if layers is not None:
@@ -178,6 +169,7 @@ class CanBusConfig:
 
         known = {f.name for f in fields(cls)}
         merged: dict[str, Any] = {}
+        origin: dict[str, str] = {}  # field -> the layer that set it, for error messages
         for source, layer in stack:
             unknown = sorted(set(layer) - known)
             if unknown:
@@ -188,16 +180,33 @@ class CanBusConfig:
             if "interface" in layer and "channel" not in layer:
                 merged.pop("channel", None)  # a new interface brings its own default channel
             merged.update(layer)
-        if "bitrate" in merged:
-            merged["bitrate"] = _parse_bitrate(merged["bitrate"])
+            origin.update(dict.fromkeys(layer, source))
+        with _blamed_on(origin.get("bitrate")):
+            if "bitrate" in merged:
+                merged["bitrate"] = _parse_bitrate(merged["bitrate"])
+                _check_bitrate(merged["bitrate"])
         chosen = merged.get("interface", DEFAULT_INTERFACE)
-        _check_interface(chosen)
-        if "channel" not in merged:
-            default_channel = DEFAULT_CHANNELS.get(chosen)
-            if default_channel is None:
-                raise LinkConfigError(f"can.channel: interface {chosen!r} needs a channel")
-            merged["channel"] = default_channel
+        with _blamed_on(origin.get("interface")):
+            _check_interface(chosen)
+        with _blamed_on(origin.get("channel", origin.get("interface"))):
+            if "channel" not in merged:
+                default_channel = DEFAULT_CHANNELS.get(chosen)
+                if default_channel is None:
+                    raise LinkConfigError(f"can.channel: interface {chosen!r} needs a channel")
+                merged["channel"] = default_channel
+            _check_channel(chosen, merged["channel"])
         return cls(**merged)
+
+
+@contextlib.contextmanager
+def _blamed_on(source: str | None) -> Iterator[None]:
+    """Prefix a `LinkConfigError` raised inside with the layer the value came from."""
+    try:
+        yield
+    except LinkConfigError as exc:
+        if source is None:
+            raise
+        raise LinkConfigError(f"{source}: {exc}") from exc
 
 
 def _check_interface(interface: object) -> None:
@@ -213,8 +222,29 @@ def _check_interface(interface: object) -> None:
         raise LinkConfigError(f"can.interface: unknown interface {interface!r}; one of {valid}")
 
 
+def _check_channel(interface: str, channel: object) -> None:
+    if not isinstance(channel, str) or not channel:
+        raise LinkConfigError(f"can.channel: must be a non-empty string, got {channel!r}")
+    if interface == "remote":
+        _check_hub_url(channel)
+    elif interface == "socketcan" and not _IFNAME.match(channel):
+        raise LinkConfigError(
+            f"can.channel: {channel!r} is not a network interface name (like can0, vcan0)"
+        )
+
+
+def _check_bitrate(bitrate: object) -> None:
+    if isinstance(bitrate, bool) or not isinstance(bitrate, int):
+        raise LinkConfigError(f"can.bitrate: must be an integer [bit/s], got {bitrate!r}")
+    if not _MIN_BITRATE <= bitrate <= _MAX_BITRATE:
+        raise LinkConfigError(f"can.bitrate: {bitrate} bit/s outside {_MIN_BITRATE}..{_MAX_BITRATE}")
+
+
 def _check_hub_url(url: str) -> None:
-    parts = urlsplit(url)
+    try:
+        parts = urlsplit(url)
+    except ValueError as exc:  # e.g. "Invalid IPv6 URL" for an unclosed [
+        raise LinkConfigError(f"can.channel: {url!r} is not a valid URL: {exc}") from exc
     try:
         port = parts.port
     except ValueError as exc:
@@ -253,11 +283,13 @@ def _read_toml_table(path: Path | str) -> Mapping[str, Any]:
             document = tomllib.load(fh)
     except OSError as exc:
         raise LinkConfigError(f"{path}: cannot read CAN config: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise LinkConfigError(f"{path}: cannot read CAN config: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
     except tomllib.TOMLDecodeError as exc:
         raise LinkConfigError(f"{path}: not valid TOML: {exc}") from exc
     table = document.get(TOML_TABLE, {})
     if not isinstance(table, dict):
-        raise LinkConfigError(f"{path}: [{TOML_TABLE}] must be a table")
+        raise LinkConfigError(f"{path}: [{TOML_TABLE}] must be a table, got {shown(table)}")
     return table
 
 

@@ -271,3 +271,54 @@ def test_virtual_interface_carries_vehicle_states() -> None:
         assert [s.frame_seq for s in states] == [3]
         assert states[0].episode_reset and states[0].speed_mps == pytest.approx(8.0)
         assert rx.peer_status is not None
+
+
+# --------------------------------------------------------------------------- malformed files, through the CLIs
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"\xbd\xff\x00\x01" * 8, "cannot read CAN config: not UTF-8 text"),
+        (b'[can]\nchannel = "ws://[::1:5/"\n', "can.channel: 'ws://[::1:5/' is not a valid URL"),
+        (b'[can]\nchannel = "ws://127.0.0.1:99999/"\n', "can.channel: bad port in hub URL"),
+        (b'[can]\ninterface = "socketcan"\nchannel = "can0; rm -rf /"\n', "can.channel: 'can0; rm -rf /' is not a network interface name"),
+        (b'[can]\ninterface = "pcan"\n', "can.channel: interface 'pcan' needs a channel"),
+        (b'[can]\ninterface = 3\n', "can.interface: must be a non-empty string, got 3"),
+        (b'[can]\nbitrate = "fast"\n', "can.bitrate: must be an integer"),
+        (b'[can]\nbitrate = 5000000\n', "can.bitrate: 5000000 bit/s outside"),
+        (b"can = 3\n", "[can] must be a table, got 3"),
+        (b"[can\n", "not valid TOML"),
+    ],
+)
+@pytest.mark.parametrize("cli", ["simulator-pc", "system-pc"])
+def test_cli_names_the_can_config_file_and_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, content: bytes, message: str, cli: str
+) -> None:
+    from simulator_pc.cli import main as simulator_main
+    from system_pc.cli import main as system_main
+
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE"):
+        monkeypatch.delenv(name, raising=False)
+    path = tmp_path / "can.toml"
+    path.write_bytes(content)
+    if cli == "simulator-pc":
+        code = simulator_main(["run", "--can-config", str(path)])
+    else:
+        code = system_main(["run", "--video", "file:///nonexistent", "--can-config", str(path)])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert f"{path}: {message}" in lines[0]
+
+
+def test_errors_name_the_layer_the_value_came_from(tmp_path: Path) -> None:
+    good = write_toml(tmp_path, '[can]\ninterface = "virtual"\nchannel = "x"\n')
+    with pytest.raises(LinkConfigError, match=r"^environment: can\.bitrate"):
+        CanBusConfig.resolve(toml_path=good, env={"CAN_BITRATE": "500k"})
+    with pytest.raises(LinkConfigError, match=r"^command line: can\.channel: 'ws://\[::1:5/' is not a valid URL"):
+        CanBusConfig.resolve(toml_path=good, env={}, interface="remote", channel="ws://[::1:5/")
+    # the file's channel is replaced by the default of the interface the command line chose
+    assert CanBusConfig.resolve(toml_path=good, env={}, interface="remote").channel == DEFAULT_CHANNEL
