@@ -4,6 +4,8 @@ track files are one clear line (file, field, problem) with exit code 2, never a 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -129,3 +131,22 @@ def test_malformed_track_file_is_one_line_naming_file_and_field(
     extra = ["--out", str(tmp_path / "x.avi")] if command == "render" else ["--can-interface", "virtual", "--can-channel", "cfg-test"]
     assert main([command, "--track", str(track), *extra]) == 2
     _one_line_error(capsys.readouterr().err, f"{track}: field {field}")
+
+
+@pytest.mark.parametrize(
+    ("module", "text", "needle"),
+    [
+        ("simulator_pc.cli", '[simulator]\nwidth_px = "x"\n', "simulator.width_px: expected an integer, got 'x'"),
+        ("system_pc.cli", "learner = 3\n", "learner: expected a table, got 3"),
+    ],
+)
+def test_the_real_processes_exit_2_with_one_line(tmp_path: Path, module: str, text: str, needle: str) -> None:
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text, encoding="utf-8")
+    extra = ["--video", "file:///nonexistent"] if module == "system_pc.cli" else []
+    proc = subprocess.run(
+        [sys.executable, "-m", module, "run", "--config", str(cfg), *extra, "--can-interface", "virtual", "--can-channel", "cfg-test"],
+        capture_output=True, text=True, timeout=60, check=False,
+    )
+    assert proc.returncode == 2, proc.stderr
+    _one_line_error(proc.stderr, f"{cfg}: {needle}")
