@@ -84,7 +84,7 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
 
     # the learned knowledge base drives greedily through the same processes (epsilon 0, no
     # learning, fixed start) and keeps the road. The two-process loop is not bit-reproducible;
-    # measured with these defaults on seeds 1-6: no departure in any of them.
+    # measured with these defaults on seeds 1-7: no departure in any of them.
     evaluation = run_loop(
         LoopConfig(
             actions=1000, run_dir=tmp_path / "eval", knowledge=run / "knowledge.db", rerun=False, seed=7,
