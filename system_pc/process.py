@@ -85,6 +85,44 @@ class BackgroundCheckpointer:
             raise self.error
 
 
+def load_learner_config(
+    path: str | Path | None,
+    *,
+    seed: int | None = None,
+    alpha: float | None = None,
+    gamma: float | None = None,
+    epsilon: float | None = None,
+) -> Any:
+    """The `LearnerConfig` of a ``[learner]`` table in ``path`` (None: the defaults), with the
+    command line's values on top (a ``seed`` given here wins over the file's; neither: 0).
+    `ConfigError` naming the file or the command line for anything malformed."""
+    from system_pc.learner import LearnerConfig
+
+    table: dict[str, Any] = {}
+    if path:
+        try:
+            learner_table = tomllib.loads(Path(path).read_text(encoding="utf-8")).get("learner", {})
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"{path}: cannot read config: {exc}") from exc
+        if not isinstance(learner_table, Mapping):
+            raise ConfigError(f"{path}: learner: expected a table, got {shown(learner_table)}")
+        table = dict(learner_table)
+    overrides = {k: v for k, v in (("alpha", alpha), ("gamma", gamma), ("epsilon", epsilon)) if v is not None}
+    agent_table = table.get("agent", {})
+    if overrides and isinstance(agent_table, Mapping):  # a non-table is reported by from_mapping
+        table["agent"] = {**dict(agent_table), **overrides}
+    if seed is not None:
+        table["seed"] = seed
+    try:  # the command line's values alone first, so a bad one is not blamed on the file
+        LearnerConfig.from_mapping({"agent": overrides, **({"seed": seed} if seed is not None else {})})
+    except ValueError as exc:
+        raise ConfigError(f"command line: {exc}") from exc
+    try:
+        return LearnerConfig.from_mapping(table)
+    except ValueError as exc:
+        raise ConfigError(f"{path or 'command line'}: {exc}") from exc
+
+
 def _pct(values: list[float], q: float) -> float | None:
     return round(float(np.percentile(values, q)), 4) if values else None
 
@@ -111,36 +149,15 @@ class SystemPc:
 
     def _open_learner(self) -> tuple[Any, Any]:
         from system_pc.knowledge import load_knowledge
-        from system_pc.learner import Learner, LearnerConfig
+        from system_pc.learner import Learner
 
         a = self.args
         snapshot = None
         path = Path(a.knowledge) if a.knowledge else None
         if path is not None and path.exists():
             snapshot = load_knowledge(path)  # KnowledgeError for a damaged file: never overwritten
-        table: dict[str, Any] = {}
-        if a.config:
-            try:
-                learner_table = tomllib.loads(Path(a.config).read_text(encoding="utf-8")).get("learner", {})
-            except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-                raise ConfigError(f"{a.config}: cannot read config: {exc}") from exc
-            if not isinstance(learner_table, Mapping):
-                raise ConfigError(f"{a.config}: learner: expected a table, got {shown(learner_table)}")
-            table = dict(learner_table)
-        overrides = {k: v for k, v in (("alpha", a.alpha), ("gamma", a.gamma), ("epsilon", a.epsilon)) if v is not None}
-        agent_table = table.get("agent", {})
-        if overrides and isinstance(agent_table, Mapping):  # a non-table is reported by from_mapping
-            table["agent"] = {**dict(agent_table), **overrides}
-        table["seed"] = a.seed
-        try:  # the command line's values alone first, so a bad one is not blamed on the file
-            LearnerConfig.from_mapping({"agent": overrides, "seed": a.seed})
-        except ValueError as exc:
-            raise ConfigError(f"command line: {exc}") from exc
-        try:
-            config = LearnerConfig.from_mapping(table)
-        except ValueError as exc:
-            raise ConfigError(f"{a.config or 'command line'}: {exc}") from exc
-        learner = Learner(config, np.random.default_rng(a.seed), snapshot=snapshot, learn=not a.no_learn)
+        config = load_learner_config(a.config, seed=a.seed, alpha=a.alpha, gamma=a.gamma, epsilon=a.epsilon)
+        learner = Learner(config, np.random.default_rng(config.seed), snapshot=snapshot, learn=not a.no_learn)
         self.resumed_updates = int(snapshot.counts.sum()) if snapshot is not None else 0
         self.resumed_situations = snapshot.n_states if snapshot is not None else 0
         checkpointer = None
@@ -313,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--alpha", type=float)
     r.add_argument("--gamma", type=float)
     r.add_argument("--epsilon", type=float)
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=None, help="learner seed (default: the config file's, else 0)")
     r.add_argument("--progress-every", type=int, default=250, help="print 'progress N' every N actions")
     r.add_argument("--frame-timeout-s", type=float, default=0.04, help="wait this long for a frame before sending neutral")
     r.add_argument("--record", type=Path, help="record the arriving video (JPEG + headers) for `rlsteer replay`")

@@ -20,7 +20,7 @@ import numpy as np
 from bridge.sources import RecordingFrameSource
 from system_pc.errors import KnowledgeError, PerceptionInputError
 from system_pc.knowledge import load_knowledge, save_knowledge
-from system_pc.learner import Learner, LearnerConfig
+from system_pc.learner import Learner
 
 
 def replay(
@@ -32,13 +32,17 @@ def replay(
     save_to: Path | None = None,
     max_frames: int = 0,
     overwrite: bool = False,
+    config: Path | None = None,
 ) -> dict[str, Any]:
     if save_to is not None and learn and save_to.exists() and not overwrite:
         same = knowledge is not None and knowledge.exists() and save_to.resolve() == knowledge.resolve()
         if not same:  # learning on from a base and saving it back is resuming it
             raise KnowledgeError(f"{save_to}: exists; a replay does not replace a knowledge base unless --overwrite is given")
     snapshot = load_knowledge(knowledge) if knowledge is not None else None
-    learner = Learner(LearnerConfig.from_mapping({"seed": seed}), np.random.default_rng(seed), snapshot=snapshot, learn=learn)
+    from system_pc.process import load_learner_config
+
+    # the same [learner] table the recorded System-PC ran with (`system-pc run --config`)
+    learner = Learner(load_learner_config(config, seed=seed), np.random.default_rng(seed), snapshot=snapshot, learn=learn)
     digest = hashlib.sha256()
     actions: list[int] = []
     unusable = 0

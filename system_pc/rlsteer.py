@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-learn", action="store_true", help="evaluate greedily instead of learning")
     rp.add_argument("--save", type=Path, help="write the knowledge learned during the replay here (a new file, or --overwrite)")
     rp.add_argument("--overwrite", action="store_true", help="let --save replace an existing knowledge base")
+    rp.add_argument("--config", type=Path, help="TOML file with the [learner] table the recorded System-PC used")
     rp.add_argument("--max-frames", type=int, default=0)
     rp.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ex = sub.add_parser("experiment", help="run one of the paper's experiments in-process", add_help=False)
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "replay":
             from system_pc.replay import replay
 
-            out = replay(args.recording, knowledge=args.knowledge, seed=args.seed, learn=not args.no_learn, save_to=args.save, max_frames=args.max_frames, overwrite=args.overwrite)
+            out = replay(args.recording, knowledge=args.knowledge, seed=args.seed, learn=not args.no_learn, save_to=args.save, max_frames=args.max_frames, overwrite=args.overwrite, config=args.config)
             print(f"rlsteer replay: {out['frames']} frames -> actions {out['actions_sha256'][:16]}..., {out['situations']} situations, {out['unusable_frames']} unusable")
             if args.json:
                 print(json.dumps(out))

@@ -112,3 +112,15 @@ def test_system_pc_blames_a_bad_flag_on_the_command_line(tmp_path: Path, capsys:
     _one_line_error(capsys.readouterr().err, "command line:", "alpha")
     assert system_main(["run", "--seed", "-1", *_SYSTEM_ARGS]) == 2
     _one_line_error(capsys.readouterr().err, "command line: learner.seed: must be >= 0")
+
+
+def test_the_learner_seed_comes_from_the_command_line_else_the_file_else_zero(tmp_path: Path) -> None:
+    from system_pc.process import load_learner_config
+
+    cfg = tmp_path / "l.toml"
+    cfg.write_text("[learner]\nseed = 9\nagent = { alpha = 0.2 }\n", encoding="utf-8")
+    assert load_learner_config(cfg).seed == 9
+    assert load_learner_config(cfg, seed=3).seed == 3
+    assert load_learner_config(None).seed == 0
+    both = load_learner_config(cfg, alpha=0.4)
+    assert both.agent.alpha == 0.4 and both.seed == 9  # a flag overrides only its own value
