@@ -135,6 +135,18 @@ _RANGES: dict[str, Callable[[Any], str | None]] = {
 """Ranges of `LearnerConfig`'s own scalar fields (the sub-configs check theirs), once typed."""
 
 
+def _granularity(acsd: Mapping[str, Any]) -> dict[str, Any]:
+    """The ACSD settings that shape the situations: a dimension's range matters only when it has
+    more than one bin, the position bins only when position rows are used."""
+    out = dict(acsd)
+    for bins, span in (("lateral_bins", "lateral_range_m"), ("heading_bins", "heading_range_rad"), ("curvature_bins", "curvature_range_1pm")):
+        if out.get(bins) == 1:
+            out.pop(span, None)
+    if out.get("position_rows") == 0:
+        out.pop("position_bins", None)
+    return out
+
+
 def _reward_from(table: Any, base: LateralRewardConfig) -> LateralRewardConfig:
     """A [learner.reward] table on top of the learner's default reward shape."""
     if not isinstance(table, Mapping):
@@ -200,7 +212,7 @@ class Learner:
     # -- persistence ----------------------------------------------------------------------------
     def _restore(self, snapshot: KnowledgeSnapshot, rng: np.random.Generator) -> None:
         stored_acsd = snapshot.config.get("learner", {}).get("acsd")
-        if stored_acsd is not None and stored_acsd != dict(self.config.perception.acsd.__dict__):
+        if stored_acsd is not None and _granularity(stored_acsd) != _granularity(self.config.perception.acsd.__dict__):
             raise KnowledgeError(
                 "the knowledge base was learned with another situation granularity "
                 f"({stored_acsd}); use the same perception.acsd settings"

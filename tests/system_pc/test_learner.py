@@ -69,6 +69,18 @@ def test_knowledge_of_another_granularity_is_refused(tmp_path: Path) -> None:
         Learner(other, snapshot=load_knowledge(path))
 
 
+def test_ranges_of_single_bin_dimensions_do_not_make_another_granularity(tmp_path: Path) -> None:
+    learner = Learner(LearnerConfig.from_mapping({"seed": 2, "perception": {"acsd": {"heading_range_rad": 0.1}}}))
+    _drive(learner, 30)
+    path = tmp_path / "kb.db"
+    save_knowledge(path, learner.snapshot())
+    # the default has one heading bin too: its range shapes no situation
+    resumed = Learner(LearnerConfig.from_mapping({"seed": 2}), snapshot=load_knowledge(path))
+    assert len(resumed.situations) == len(learner.situations)
+    with pytest.raises(KnowledgeError, match="granularity"):
+        Learner(LearnerConfig.from_mapping({"perception": {"acsd": {"position_bins": 9}}}), snapshot=load_knowledge(path))
+
+
 def test_heading_term_of_the_reward() -> None:
     learner = Learner(LearnerConfig.from_mapping({"heading_weight": 1.0}))
 
