@@ -53,6 +53,7 @@ from bridge.addresses import check_host
 from bridge.can_bus import DEFAULT_HUB_PORT, CanBusConfig, hub_url, open_bus
 from bridge.can_codec import CanCodec, Rejection, default_codec
 from bridge.errors import BridgeError, CanBusError, LinkConfigError
+from bridge.realtime import policy_name, priority_arg, request_fifo
 
 logger = logging.getLogger(__name__)
 
@@ -503,6 +504,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--duration-s", type=float, metavar="S", help="stop by itself after S seconds"
     )
+    parser.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run the hub under SCHED_FIFO at this priority (needs root or CAP_SYS_NICE); 0 = default policy")
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections (INFO)")
     parser.add_argument("--debug", action="store_true", help="debug logging and tracebacks")
@@ -515,6 +517,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     for name in ("can_remote", "can"):
         logging.getLogger(name).setLevel(level if args.debug else max(level, logging.WARNING))
+    rt_problem = request_fifo(args.rt_priority)  # before the hub's threads start: they inherit it
+    if rt_problem is not None:
+        print(f"converter-box: warning: {rt_problem}", file=sys.stderr, flush=True)
     try:
         config = ConverterBoxConfig(
             host=args.host, port=args.port, log_path=args.log, socketcan=args.socketcan, allow_remote=args.allow_remote
@@ -541,6 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         box.wait(args.duration_s)
     finally:
         summary = box.stop()
+        summary["scheduling"] = policy_name()
         for old_sig, handler in previous.items():
             signal.signal(old_sig, handler)
 

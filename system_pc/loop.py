@@ -71,7 +71,7 @@ def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str)
     knowledge = cfg.knowledge or (run / "knowledge.db")
     rt = [f"--rt-priority={cfg.rt_priority}"] if cfg.rt_priority else []
     return {
-        "converter-box": _bin("converter-box") + ["--host", "127.0.0.1", "--port", str(can_port), "--log", str(run / "can.log"), "--json"],
+        "converter-box": _bin("converter-box") + ["--host", "127.0.0.1", "--port", str(can_port), "--log", str(run / "can.log"), "--json", *rt],
         "simulator-pc": _bin("simulator-pc") + [
             "run", f"--mode={cfg.mode}", f"--track={cfg.track}", f"--vehicle={cfg.vehicle}",
             f"--noise={cfg.noise}", f"--seed={cfg.seed}", f"--zenoh-listen={zenoh}",
