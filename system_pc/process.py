@@ -196,7 +196,11 @@ class SystemPc:
                     continue
                 # VEHICLE_STATE of a frame is sent before the frame; wait briefly if it is late
                 wait = 0.0 if frame is None or (latest_state_seq is not None and latest_state_seq == frame.header.seq & 0xFFFF) else 0.01
-                for st in states.poll(wait):
+                t_state = time.perf_counter()
+                polled = states.poll(wait)
+                if frame is not None:
+                    self.stage_ms.setdefault("state_wait", []).append((time.perf_counter() - t_state) * 1e3)
+                for st in polled:
                     latest_state_seq = st.frame_seq & 0xFFFF
                     speed_mps = st.speed_mps
                     if st.episode_reset:
