@@ -120,6 +120,12 @@ class MarkConfig:
     - ``forget_count``: a table row whose count exceeds this is halved (old statistics fade, so
       the database follows a changed camera or road).
     - ``min_points`` / ``min_rows``: a usable fit needs this many inlier points on this many rows.
+    - ``seeded_search``: without a previous frame to follow (an episode start, a lost road) or
+      when the guided search fails, first search each mark inside the window of its learned
+      prior P(column), checked row to row by P(column | row below), before the full Hough
+      search (the database's point: fewer full searches). Only once the database has learned
+      ``seed_min_frames`` confident frames, and the result must reach ``seed_min_confidence``
+      with two marks seen on ``min_rows`` rows each; else the full search runs as before.
     """
 
     near_m: float = 3.0
@@ -153,12 +159,18 @@ class MarkConfig:
     forget_count: float = 5000.0
     min_points: int = 5
     min_rows: int = 3
+    seeded_search: bool = True
+    seed_min_frames: int = 200
+    seed_min_confidence: float = 0.7
 
     def __post_init__(self) -> None:
         def fail(name: str, why: str) -> None:
             raise PerceptionConfigError(f"marks field '{name}': {why} (got {getattr(self, name)!r})")
 
-        ints = ("n_rows", "curvature_knots", "max_candidates_per_row", "statistics_bins", "temporal_range_px", "min_points", "min_rows")
+        ints = (
+            "n_rows", "curvature_knots", "max_candidates_per_row", "statistics_bins", "temporal_range_px", "min_points",
+            "min_rows", "seed_min_frames",
+        )
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "rows_px":
@@ -179,7 +191,7 @@ class MarkConfig:
                 if value not in ("even", "odd", "both"):
                     fail(f.name, "must be 'even', 'odd' or 'both'")
                 continue
-            if f.name == "motion_prior":
+            if f.name in ("motion_prior", "seeded_search"):
                 if not isinstance(value, bool):
                     fail(f.name, "must be true or false")
                 continue
@@ -217,6 +229,10 @@ class MarkConfig:
             fail("window_threshold_ratio", "must be in [0.1, 1]")
         if not (0.0 < self.window_level < 1.0):
             fail("window_level", "must be in (0, 1)")
+        if self.seed_min_frames < 1:
+            fail("seed_min_frames", "must be >= 1")
+        if not (0.0 < self.seed_min_confidence <= 1.0):
+            fail("seed_min_confidence", "must be in (0, 1]")
         if self.min_points < 3 or self.min_rows < 2:
             fail("min_points", "need min_points >= 3 and min_rows >= 2")
         for name in ("offset_step_std_m", "heading_step_std_rad", "model_error_m", "curvature_std_1pm", "curvature_track_std_1pm", "curvature_hold_std_1pm", "curvature_slope_std_1pm", "curvature_bend_std_1pm"):
@@ -582,6 +598,7 @@ class MarkStatistics:
         self._buffer: list[tuple[FloatArray, FloatArray]] = []
         self._windows: tuple[FloatArray, FloatArray, BoolArray, FloatArray] | None = None
         self._vertical: tuple[FloatArray, FloatArray] | None = None
+        self._prior_windows: tuple[FloatArray, FloatArray, FloatArray, BoolArray, FloatArray] | None = None
 
     # -- lookups ----------------------------------------------------------------------------
     def column_bin(self, u: FloatArray) -> IntArray:
@@ -609,6 +626,31 @@ class MarkStatistics:
             prob = (h + 1.0) / (total[..., None] + n)
             self._windows = (lo.astype(np.float64), hi.astype(np.float64), ready, prob)
         return self._windows
+
+    def prior_windows(self) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray, FloatArray]:
+        """(centre, lo, hi, ready, log ratio): the window of the prior P(column) per (mark, row).
+
+        The columns [centre + lo, centre + hi] [px] span the bins whose count is at least
+        ``window_level`` of the most probable one's, widened by one bin each side (centre is 0:
+        the bounds are absolute columns); ``ready``: the row has ``min_count`` samples. The log
+        ratio table ``log(P(bin) * B)`` (M * R * B,) flat: the prior against a uniform one.
+        Renewed with the other derived tables.
+        """
+        if self._prior_windows is None:
+            h = self.prior
+            B = self.bins
+            total = h.sum(axis=2)
+            ready = total >= self.min_count
+            peak = h.max(axis=2, keepdims=True)
+            inwin = h >= np.maximum(self.window_level * peak, 1.0)
+            first = np.argmax(inwin, axis=2)
+            last = B - 1 - np.argmax(inwin[..., ::-1], axis=2)
+            px_per_bin = self.width_px / B
+            lo = (first - 1) * px_per_bin
+            hi = (last + 2) * px_per_bin
+            ratio = (h + 1.0) / (total[..., None] + B) * B
+            self._prior_windows = (np.zeros(lo.shape), lo.astype(np.float64), hi.astype(np.float64), ready & inwin.any(axis=2), np.log(ratio).ravel())
+        return self._prior_windows
 
     def _vertical_tables(self) -> tuple[FloatArray, FloatArray]:
         """Row totals of the vertical table (M, R, B) and of the prior (M, R).
@@ -691,6 +733,7 @@ class MarkStatistics:
         self._forget()
         self._windows = None
         self._vertical = None
+        self._prior_windows = None
 
     def _forget(self) -> None:
         for table in (self.prior, self.temporal):
@@ -866,6 +909,7 @@ class MarkDetector:
         self._fit_hi = (W - g.stripe_px - g.gap_px - g.flank_px)[None, :]
         self._row_base3 = self._row_base[None, :, None]
         self._prob_base = (np.arange(M * R) * (2 * self.config.temporal_range_px + 1)).reshape(M, R, 1)
+        self._prior_base = (np.arange(M * R) * self.config.statistics_bins).reshape(M, R, 1)
         self._step3 = np.array([-1, 0, 1])[:, None]
         # edge search: side 0 = left of the stripe (rising edge), side 1 = right (falling edge)
         self._op4 = g.operator_px[None, None, :, None]
@@ -882,11 +926,18 @@ class MarkDetector:
         self._param_limits = 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])
         self._rows = RowPredictor(self._offsets, g.g0, g.g1, g.row_basis) if g.row_basis is not None else None
         self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
+        self.last_trigger = "start"
+        """Why the last frame's search ran the way it did: ``"guided"``, or the full search's
+        trigger: ``"start"`` (no previous frame: first frame or `reset`), ``"lost"`` (the frame
+        before found no road), ``"track:<reason>"`` (the guided search failed)."""
+        self._lost = False
+        self._track_fail = ""
 
     def reset(self) -> None:
         self._prev_fit = None
         self._prev_pred = None
         self._thr = None
+        self._lost = False
 
     # -- helpers ----------------------------------------------------------------------------
     def _priors(self, tracking: bool) -> tuple[FloatArray, FloatArray]:
@@ -995,21 +1046,84 @@ class MarkDetector:
         cfg = self.config
         self._travel_m = None if travel_m is None or not math.isfinite(travel_m) else float(min(max(travel_m, 0.0), 10.0))
         self.counters["frames"] += 1
+        # why a full search would run: no previous frame (a start, or it was lost) or the guided search failed
+        trigger = ("lost" if self._lost else "start") if self._prev_pred is None else "track:mode"
         if cfg.search != "full" and self._prev_pred is not None:
+            self._track_fail = "?"
             obs = self._track(bands)
             if obs is not None:
                 self.counters["guided"] += 1
+                self.last_trigger = "guided"
                 return obs
-        self.counters["full_search"] += 1
+            trigger = f"track:{self._track_fail}"
         cand = find_candidates(bands, self.geometry, cfg)
         x, y = self._ground(cand)
+        hyp = None
+        if self._seed_ready():
+            seed = self._seed_hypothesis(cand, x, y)
+            if seed is not None:
+                hyp = seed[0]
+                saved = (self._prev_fit, self._prev_pred)
+                self._prev_fit = LaneFit(float(hyp[0]), float(hyp[1]), float(hyp[2]), 0.0, 0, 0, tuple(float(k) for k in hyp[2:]))
+                self._prev_pred = seed[1]
+                self._track_fail = "?"
+                obs = self._track(bands, seeded=True)
+                if obs is not None:
+                    self.counters["guided"] += 1
+                    self.counters["seeded"] = self.counters.get("seeded", 0) + 1
+                    self.last_trigger = f"seeded:{trigger}"
+                    return obs
+                self._prev_fit, self._prev_pred = saved
+        self.last_trigger = trigger
+        self.counters[f"full_after_{trigger}"] = self.counters.get(f"full_after_{trigger}", 0) + 1
+        self.counters["full_search"] += 1
         result = self._full_search(cand, x, y)
         if result is None:
             self.counters["lost"] += 1
             self.reset()
+            self._lost = True
             return self._observation(cand, None, None, None, None, False, False, True, 0.0)
         params, inl, pick, pred, confidence = result
         return self._finish(cand, x, y, params, inl, pick, pred, confidence, False, True)
+
+    def _seed_hypothesis(self, cand: Candidates, x: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+        """The road the database finds most probable among the Hough peaks, refined once.
+
+        The strongest Hough peaks and their label-shifted twins are scored on the evidence and
+        on the learned prior P(column) of the columns they predict (which labelling of the lines
+        the database has seen); the best is refined once. (params, predicted columns) or None.
+        """
+        if cand.count < self.config.min_points:
+            return None
+        pres = cand.present
+        w = np.minimum(cand.strength[pres], 3.0)
+        xv, yv = x[pres], y[pres]
+        if len(w) > 48:
+            top = np.argsort(-w)[:48]
+            xv, yv, w = xv[top], yv[top], w[top]
+        hyp = hough_hypotheses(xv, yv, w, self._offsets, self.grid, n_peaks=3, profile=self.profile)
+        if len(hyp) == 0:
+            return None
+        shift = np.zeros((3, self.profile.n_params))
+        shift[:, 0] = [0.0, -self.lane.spacing_m, self.lane.spacing_m]
+        hyps = (hyp[:, None, :] + shift[None]).reshape(-1, self.profile.n_params)
+        score, support, _, _, pred = self._score(hyps, cand, x, y)
+        ratio = self.statistics.prior_probability(pred) * self.statistics.bins
+        score = score + 0.5 * np.sum(np.where(support > 0, np.log(np.maximum(ratio, 1e-3)), 0.0), axis=(1, 2))
+        best = self._refine(hyps[int(np.argmax(score))][None], cand, x, y, rounds=1)[0]
+        g = self.geometry
+        pred1 = predict_columns(best, self._offsets, g.g0, g.g1, self.profile, g.gc)
+        return best, pred1
+
+    def _seed_ready(self) -> bool:
+        """Whether the database has learned enough for a seeded search (`MarkConfig.seeded_search`)."""
+        cfg = self.config
+        return cfg.seeded_search and cfg.use_statistics and self.statistics.n_frames >= cfg.seed_min_frames
+
+    def _seed_layout(self, inl: BoolArray) -> bool:
+        """Two marks, each seen on ``min_rows`` rows: a single line could be any of the three."""
+        rows_per_mark = np.count_nonzero(inl, axis=1)
+        return int(np.count_nonzero(rows_per_mark >= self.config.min_rows)) >= 2
 
     def _row_stats(self, cleft: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
         """Detection threshold per row from every 4th column (as `find_candidates`).
@@ -1043,7 +1157,7 @@ class MarkDetector:
             self._windows_key = win
         return self._windows_cache
 
-    def _track(self, bands: NDArray[np.float32]) -> MarkObservation | None:
+    def _track(self, bands: NDArray[np.float32], seeded: bool = False) -> MarkObservation | None:
         """The guided search: each mark only inside its most probable window on each row.
 
         Windows come from the statistical database (the learned distribution of the change
@@ -1057,15 +1171,29 @@ class MarkDetector:
         formed once from the rows' cumulative sums, each window reads its stretch of it, and
         the peak, its sub-pixel position, both edges and the database's probabilities are
         array lookups over all windows at once.
+
+        ``seeded``: no previous frame to start from (an episode start, a lost track, or the
+        guided search just failed): each mark is searched inside the window of its learned
+        prior P(column) instead (`MarkStatistics.prior_windows`), a pick scored by its stripe
+        response times that prior, the vertical table P(column | row below) drops picks
+        improbable above the pick below, and the road is fitted from scratch. Stricter than
+        tracking (confidence >= ``seed_min_confidence``, a full mark layout): it replaces the
+        full search only when it is sure.
         """
-        assert self._prev_pred is not None and self._prev_fit is not None
         g, cfg, stats = self.geometry, self.config, self.statistics
         R, W = g.n_rows, g.width_px
+        assert self._prev_pred is not None and self._prev_fit is not None
         prev = self._prev_pred
         use = np.isfinite(prev) & (prev >= -4.0) & (prev <= W + 4.0)
-        lo, hi, prob = self._track_windows()
-        learned = prob is not None
+        if seeded:
+            prior_prob = stats.prior_windows()[4]
+            lo, hi, prob = self._gate_lo, self._gate_hi, None
+            learned = True
+        else:
+            lo, hi, prob = self._track_windows()
+            learned = prob is not None
         if np.count_nonzero(use & self._solid_col) < cfg.min_rows:
+            self._track_fail = "view"
             return None
         cs2 = self._cs2
         np.cumsum(bands, axis=1, out=cs2[:, 1:])
@@ -1090,6 +1218,7 @@ class MarkDetector:
         span = np.where(use, x_hi - x_lo + 1, 0)
         n = int(span.max())
         if n <= 2:
+            self._track_fail = "window"
             return None
         ar = np.arange(n)
         xs = x_lo[:, :, None] + ar  # (M, R, n)
@@ -1099,7 +1228,14 @@ class MarkDetector:
         ok = (ar >= a_lo[:, :, None]) & (ar <= a_hi[:, :, None])
         xb = self._row_base3 + np.minimum(np.maximum(xs, 0), W)
         S = np.where(ok, s_row[xb], -1e9)
-        if learned:
+        if seeded:
+            # the learned prior of the mark's column, relative to uniform
+            b = ((xs + half_w[:, None]) * (stats.bins / W)).astype(np.int64)
+            b = np.minimum(np.maximum(b, 0), stats.bins - 1)
+            # log posterior up to a constant: the stripe response in threshold units (a log
+            # likelihood ratio scale) plus the log prior against uniform
+            score_s = np.maximum(S / thr[None, :, None] + prior_prob[self._prior_base + b], 0.0) + 1e-6
+        elif learned:
             assert prob is not None
             # the change from the prediction, in cells of the temporal table (x / 1.0 == x)
             change = xs + half_w[:, None] - pz[:, :, None]
@@ -1120,6 +1256,7 @@ class MarkDetector:
         jf = self._mr * n + j.ravel()
         valid = (score.ravel()[jf] > 0).reshape(j.shape)
         if np.count_nonzero(valid) < cfg.min_points:
+            self._track_fail = "points"
             return None
         # sub-pixel peak from a parabola through S at j-1, j, j+1
         sm, sv, sp = S.ravel()[np.minimum(np.maximum(jf + self._step3, self._mr * n), self._mr * n + (n - 1))].reshape((3,) + j.shape)
@@ -1163,6 +1300,7 @@ class MarkDetector:
                 bad = trusted & (ratio < 0.05)
                 valid[mm[bad], rr[bad] + 1] = False
         if np.count_nonzero(valid) < cfg.min_points:
+            self._track_fail = "vertical"
             return None
         # fit from the previous frame's road, on the picks
         mi, ri_ = np.nonzero(valid)
@@ -1173,11 +1311,16 @@ class MarkDetector:
         sig = self._sigma_m[ri_]
         offs_m = self._offsets[mi]
         basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)
-        prior = self._priors(True)
-        params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
+        if seeded:
+            prior = self._cold_prior
+            params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
+        else:
+            prior = self._priors(True)
+            params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
         inl_pts = np.abs(f) <= self._gate_m[ri_]
         n_inl = int(np.count_nonzero(inl_pts))
         if n_inl < cfg.min_points:
+            self._track_fail = "inliers"
             return None
         all_in = n_inl == len(inl_pts)
         if not all_in:
@@ -1193,6 +1336,10 @@ class MarkDetector:
         n_rows = int(np.count_nonzero(inl.any(axis=0)))
         confidence = self._confidence(inl, pred, valid, n_inl)
         if not self._acceptable_counts(params, n_inl, n_rows, confidence):
+            self._track_fail = "fit"
+            return None
+        if seeded and (confidence < cfg.seed_min_confidence or n_inl < 2 * cfg.min_points or not self._seed_layout(inl)):
+            self._track_fail = "seed"
             return None
         w = 1.0 / sig[inl_pts] ** 2
         rms = math.sqrt(float(np.sum(w * f * f)) / float(np.sum(w)))
@@ -1200,7 +1347,7 @@ class MarkDetector:
         fit = LaneFit(pl[0], pl[1], pl[2], rms, n_inl, n_rows, tuple(pl[2:]))
         cols = np.where(inl, centre, np.nan)
         if learned and confidence >= 0.6 and n_inl >= 2 * cfg.min_points:
-            stats.learn(cols, inl, self._prev_pred)
+            stats.learn(cols, inl, None if seeded else self._prev_pred)
         self._prev_fit = fit
         self._prev_pred = pred
         return MarkObservation(

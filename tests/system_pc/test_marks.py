@@ -190,6 +190,44 @@ def test_reset_forces_a_full_search() -> None:
     assert obs.full_search and obs.found
 
 
+@pytest.mark.parametrize(("s", "d", "dpsi"), [(60.0, 0.9, -0.04), (140.0, -1.2, 0.05), (90.0, 0.0, 0.0)])
+def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float, d: float, dpsi: float) -> None:
+    cfg = MarkConfig(seed_min_frames=40)
+    det = MarkDetector(CAM, cfg)
+    for img, _ in drive_frames(60):
+        det.detect(scan_bands(img, det.geometry), travel_m=0.48)
+    assert det.statistics.n_frames >= 40
+    det.reset()  # a new episode at another pose: no previous frame to follow
+    img, gt, d_true, psi_true = render("mixed", s, d, dpsi)
+    obs = det.detect(scan_bands(img, det.geometry))
+    assert obs.found and obs.guided and not obs.full_search, det.last_trigger
+    assert det.last_trigger == "seeded:start"
+    truth = gt[:, det.geometry.rows_px]
+    ok = obs.valid & np.isfinite(truth)
+    assert np.count_nonzero(ok) >= 10
+    err = np.abs(obs.columns_px[ok] - truth[ok])
+    assert np.median(err) < 0.4 and np.max(err) < 2.0
+    assert obs.fit is not None
+    assert abs(obs.fit.lateral_offset_m - d_true) < 0.2
+    assert abs(obs.fit.heading_error_rad - psi_true) < 0.06
+    # no solid line where the truth has none (the guided search, seeded or not, may take the
+    # end of a centre dash on the farthest rows where the truth already sees the gap)
+    assert not np.any((obs.valid & ~np.isfinite(truth))[[0, 2]])
+
+
+def test_an_untrained_database_falls_back_to_the_full_search() -> None:
+    for cfg in (MarkConfig(seed_min_frames=40), MarkConfig(seed_min_frames=1, seeded_search=False)):
+        det = MarkDetector(CAM, cfg)
+        frames = drive_frames(5)
+        for img, _ in frames:
+            det.detect(scan_bands(img, det.geometry), travel_m=0.48)
+        det.reset()
+        obs = det.detect(scan_bands(frames[0][0], det.geometry))
+        assert obs.full_search and obs.found and not obs.guided
+        assert det.last_trigger == "start"
+        assert det.counters.get("seeded", 0) == 0
+
+
 def test_lost_road() -> None:
     det = MarkDetector(CAM)
     grass = np.full((240, 320), 93, dtype=np.uint8)
