@@ -147,7 +147,7 @@ def test_character_device_that_is_not_v4l2() -> None:
         ("file:///tmp/x?loop=maybe", "loop"),
         ("zenoh://0.0.0.0:7447", "wildcard"),
         ("zenoh://10.1.2.3:7447", "not a loopback"),
-        ("zenoh://localhost:7447", "IP literal"),
+        ("zenoh://localhost:7447", "host names need allow_remote"),
         ("zenoh://127.0.0.1", "port"),
         ("zenoh://?speed=fast", "speed"),
         ("replay://", "without a path"),
