@@ -9,9 +9,10 @@ interface (``tcp/[::]:0``). This module turns all of that off and only ever open
 * ``scouting/multicast/enabled = false`` and ``scouting/gossip/enabled = false``;
 * ``listen/endpoints`` and ``connect/endpoints`` are always written, so a connecting process has an
   *empty* listen list instead of zenoh's listen-on-everything default;
-* endpoint hosts must be IP literals; wildcard addresses (``0.0.0.0``, ``::``) are always refused and
-  non-loopback addresses are refused unless ``allow_remote=True`` is set explicitly (for the
-  two-host set-up of the paper; tests never set it).
+* endpoint hosts must be loopback IP literals; wildcard addresses (``0.0.0.0``, ``::``) are always
+  refused, and other addresses and host names are refused unless ``allow_remote=True`` is set
+  explicitly (the two-host set-up of the paper, a compose network; tests never open such a
+  session). Names are resolved when the session opens and refused if they resolve to a wildcard.
 
 Topology: the simulator side listens on ``tcp/127.0.0.1:7447`` by default and the System-PC side
 connects to it. Either side may be started first: a connecting peer keeps retrying in the
