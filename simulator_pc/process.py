@@ -22,8 +22,6 @@ SIGINT/SIGTERM.
 from __future__ import annotations
 
 import argparse
-import json
-import signal
 import sys
 import threading
 import time
@@ -39,7 +37,8 @@ if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
 from bridge.config_fields import field_types, shown, value_problem
-from bridge.realtime import policy_name, priority_arg, request_fifo
+from bridge.node import request_scheduling, run_node
+from bridge.realtime import priority_arg
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
 from simulator_pc.simulation import SimConfig, Simulation
@@ -462,27 +461,15 @@ def run_command(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in vars(args).items()}
     config = SimulatorPcConfig.resolve(args.config, overrides)
     can_config = config_from_args(args)
-    rt_problem = request_fifo(args.rt_priority)  # before any link opens: their threads inherit it
-    if rt_problem is not None:
-        print(f"simulator-pc: warning: {rt_problem}", file=sys.stderr, flush=True)
+    request_scheduling("simulator-pc", args.rt_priority)  # before any link opens: their threads inherit it
     runlog = _open_runlog(args)
-    node = SimulatorPc(config, can_config, runlog)
-    signal.signal(signal.SIGTERM, node.request_stop)
-    signal.signal(signal.SIGINT, node.request_stop)
-    try:
-        summary = node.run()
-    finally:
-        if runlog is not None:
-            runlog.close()
-    summary["scheduling"] = policy_name()
-    print(
-        f"simulator-pc: {summary['frames']} frames in {summary['wall_s']} s ({summary['mode']}), "
-        f"{summary['episodes']} episodes, {summary['lockstep_timeouts']} lockstep timeouts, "
-        f"{summary['eps_rejected_total']} CAN frames rejected"
+    return run_node(
+        SimulatorPc(config, can_config, runlog), runlog, json_out=args.json,
+        line=lambda s: (
+            f"simulator-pc: {s['frames']} frames in {s['wall_s']} s ({s['mode']}), {s['episodes']} episodes, "
+            f"{s['lockstep_timeouts']} lockstep timeouts, {s['eps_rejected_total']} CAN frames rejected"
+        ),
     )
-    if args.json:
-        print(json.dumps(summary), flush=True)
-    return 0
 
 
 def _open_runlog(args: argparse.Namespace) -> Any | None:

@@ -16,9 +16,6 @@ learns, and the summary at the end (``--json``: one JSON line, last on stdout).
 from __future__ import annotations
 
 import argparse
-import json
-import signal
-import sys
 import threading
 import time
 import tomllib
@@ -33,7 +30,8 @@ if TYPE_CHECKING:
 
 from bridge.config_fields import shown
 from bridge.errors import FrameError
-from bridge.realtime import policy_name, priority_arg, request_fifo
+from bridge.node import request_scheduling, run_node
+from bridge.realtime import priority_arg
 from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
@@ -351,28 +349,17 @@ def run_command(args: argparse.Namespace) -> int:
     if args.zenoh_connect is None:
         args.zenoh_connect = ["tcp/127.0.0.1:7447"]
     can_config = config_from_args(args)
-    rt_problem = request_fifo(args.rt_priority)  # before any link opens: their threads inherit it
-    if rt_problem is not None:
-        print(f"system-pc: warning: {rt_problem}", file=sys.stderr, flush=True)
+    request_scheduling("system-pc", args.rt_priority)  # before any link opens: their threads inherit it
     from bridge.runlog import RunLog, RunLogConfig
 
     rcfg = RunLogConfig.from_args(args, role="system")
     runlog = RunLog(rcfg) if rcfg.active else None
     if runlog is not None:
         runlog.send_blueprint()
-    node = SystemPc(args, can_config, runlog)
-    signal.signal(signal.SIGTERM, node.request_stop)
-    signal.signal(signal.SIGINT, node.request_stop)
-    try:
-        summary = node.run()
-    finally:
-        if runlog is not None:
-            runlog.close()
-    summary["scheduling"] = policy_name()
-    print(
-        f"system-pc: {summary['actions']} actions in {summary['wall_s']} s ({summary['actions_per_s']} actions/s), "
-        f"{summary['situations']} situations, {summary['video_corrupt']} corrupt frames, Smoothness {summary['smoothness']}"
+    return run_node(
+        SystemPc(args, can_config, runlog), runlog, json_out=args.json,
+        line=lambda s: (
+            f"system-pc: {s['actions']} actions in {s['wall_s']} s ({s['actions_per_s']} actions/s), "
+            f"{s['situations']} situations, {s['video_corrupt']} corrupt frames, Smoothness {s['smoothness']}"
+        ),
     )
-    if args.json:
-        print(json.dumps(summary), flush=True)
-    return 0
