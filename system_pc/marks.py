@@ -126,6 +126,11 @@ class MarkConfig:
       search (the database's point: fewer full searches). Only once the database has learned
       ``seed_min_frames`` confident frames, and the result must reach ``seed_min_confidence``
       with two marks seen on ``min_rows`` rows each; else the full search runs as before.
+      Off by default: it cuts the perception tail (recorded learning frames, seed 1: p99 8.2 ->
+      6.6 ms), but through the real loop (gentle, svideo, 10,000 lockstep actions, then 1,000
+      greedy frames) the policy learned with it left the road 9 times where the same run
+      without it left it 0 times (mean |d| 0.59 vs 0.09 m): a seeded start that settles on the
+      wrong marks teaches and steers from wrong situations. Enable it only with that measured.
     """
 
     near_m: float = 3.0
@@ -159,7 +164,7 @@ class MarkConfig:
     forget_count: float = 5000.0
     min_points: int = 5
     min_rows: int = 3
-    seeded_search: bool = True
+    seeded_search: bool = False
     seed_min_frames: int = 200
     seed_min_confidence: float = 0.7
 

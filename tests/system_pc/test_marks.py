@@ -192,7 +192,7 @@ def test_reset_forces_a_full_search() -> None:
 
 @pytest.mark.parametrize(("s", "d", "dpsi"), [(60.0, 0.9, -0.04), (140.0, -1.2, 0.05), (90.0, 0.0, 0.0)])
 def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float, d: float, dpsi: float) -> None:
-    cfg = MarkConfig(seed_min_frames=40)
+    cfg = MarkConfig(seeded_search=True, seed_min_frames=40)
     det = MarkDetector(CAM, cfg)
     for img, _ in drive_frames(60):
         det.detect(scan_bands(img, det.geometry), travel_m=0.48)
@@ -216,7 +216,7 @@ def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float,
 
 
 def test_an_untrained_database_falls_back_to_the_full_search() -> None:
-    for cfg in (MarkConfig(seed_min_frames=40), MarkConfig(seed_min_frames=1, seeded_search=False)):
+    for cfg in (MarkConfig(seeded_search=True, seed_min_frames=40), MarkConfig(seed_min_frames=1)):
         det = MarkDetector(CAM, cfg)
         frames = drive_frames(5)
         for img, _ in frames:
