@@ -83,6 +83,10 @@ class BackgroundCheckpointer:
             raise self.error
 
 
+STATE_WAIT_S = 0.02
+"""Longest wait [s] for the VEHICLE_STATE of a frame that arrived before its state."""
+
+
 def load_learner_config(
     path: str | Path | None,
     *,
@@ -133,6 +137,7 @@ class SystemPc:
         self.stop_requested = False
         self.actions = 0
         self.neutral_sent = 0
+        self.states_late = 0
         self.frames_ok = 0
         self.corrupt = 0
         self.restarts_seen = 0
@@ -192,17 +197,29 @@ class SystemPc:
                 except FrameError:
                     self.corrupt += 1
                     continue
-                # VEHICLE_STATE of a frame is sent before the frame; wait briefly if it is late
-                wait = 0.0 if frame is None or (latest_state_seq is not None and latest_state_seq == frame.header.seq & 0xFFFF) else 0.01
+                # VEHICLE_STATE of a frame is sent before the frame, but it travels through the
+                # hub and may arrive after it: wait (bounded) for the state of this very frame,
+                # not just for any CAN frame, or an episode start would be missed and the
+                # transition out of a departure learned as a continuation without its penalty
                 t_state = time.perf_counter()
-                polled = states.poll(wait)
+                deadline = t_state + STATE_WAIT_S
+                while True:
+                    target = None if frame is None else frame.header.seq & 0xFFFF
+                    # no VEHICLE_STATE ever (a real vehicle or framegrabber without one): no wait
+                    have = target is None or latest_state_seq is None or (latest_state_seq - target) % 0x10000 < 0x8000
+                    remaining = deadline - time.perf_counter()
+                    for st in states.poll(0.0 if have or remaining <= 0 else remaining):
+                        latest_state_seq = st.frame_seq & 0xFFFF
+                        speed_mps = st.speed_mps
+                        if st.episode_reset:
+                            reset_seqs.add(latest_state_seq)
+                    if have:
+                        break
+                    if remaining <= 0:
+                        self.states_late += 1  # counted; the frame is taken as it is
+                        break
                 if frame is not None:
                     self.stage_ms.setdefault("state_wait", []).append((time.perf_counter() - t_state) * 1e3)
-                for st in polled:
-                    latest_state_seq = st.frame_seq & 0xFFFF
-                    speed_mps = st.speed_mps
-                    if st.episode_reset:
-                        reset_seqs.add(latest_state_seq)
                 if frame is not None and (frame.header.seq & 0xFFFF) in reset_seqs:
                     reset_seqs.discard(frame.header.seq & 0xFFFF)
                     episode_start = True
@@ -294,6 +311,7 @@ class SystemPc:
             "actions_per_s": round(self.actions / wall_s, 1) if wall_s > 0 else None,
             "learn": not self.args.no_learn,
             "neutral_commands_sent": self.neutral_sent,
+            "vehicle_states_late": self.states_late,
             "video_received": getattr(stats, "received", None),
             "video_dropped": getattr(stats, "dropped", None),
             "video_gaps": getattr(stats, "gaps", None),
