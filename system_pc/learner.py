@@ -43,7 +43,7 @@ where the vehicle is, so it damps the swing a rear-axle offset alone cannot. Mea
 real two-PC loop (gentle, svideo, 10,000 lockstep actions, greedy evaluation over 1,000 frames
 from the fixed start), against the earlier default of 7 lateral x 7 heading bins with a
 driving-angle reward term: these situations with the linear reward below left the road 0 times
-in each of the seeds 1-7 (mean |d| 0.18-0.66 m); the 7 x 7 default left it 5 and
+in each of the seeds 1-7 and 9 (mean |d| 0.18-0.66 m), but 29 times on seed 8; the 7 x 7 default left it 5 and
 0 times on seeds 1-2 (mean |d| 1.3 and 1.8 m), 7 x 7 with the linear reward 2 and 1 times."""
 
 DEFAULT_REWARD = LateralRewardConfig(scale_m=1.5, exponent=1.0)
