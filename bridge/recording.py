@@ -198,6 +198,8 @@ class Player:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise RecordingError(f"{self.path}: is a folder, not a recording file")
         if not self.path.is_file():
             raise RecordingError(f"{self.path}: no such recording")
         _read_file_header(self.path)

@@ -38,6 +38,7 @@ from __future__ import annotations
 import argparse
 import ipaddress
 import json
+import re
 import socket
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -320,10 +321,15 @@ def open_session(config: ZenohConfig | None = None) -> zenoh.Session:
     try:
         return zenoh.open(cfg.to_zenoh())
     except zenoh.ZError as exc:
-        first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        first_line = _without_source_paths(str(exc).splitlines()[0]) if str(exc) else type(exc).__name__
         raise ZenohSessionError(
             f"cannot open zenoh session ({cfg.describe()}): {first_line}"
         ) from exc
+
+
+def _without_source_paths(message: str) -> str:
+    """zenoh's errors end each clause with `` at /path/of/the/rust/file.rs:LINE``: drop those."""
+    return re.sub(r"\s+at \S+\.rs:\d+\.?", "", message).replace("[", "").replace("]", "").strip()
 
 
 def free_tcp_port(host: str = DEFAULT_HOST) -> int:

@@ -63,6 +63,7 @@ def replay(
             actions.append(step.action)
             digest.update(bytes([step.action]))
         stats = source.stats
+        truncated = bool(getattr(source, "truncated", False))  # RecordingFrameSource.truncated
     wall = time.perf_counter() - t0
     if save_to is not None and learn:
         save_knowledge(save_to, learner.snapshot({"replayed_from": str(recording)}))
@@ -73,6 +74,7 @@ def replay(
         "action_histogram": np.bincount(np.asarray(actions, dtype=np.int64), minlength=11).tolist() if actions else [0] * 11,
         "unusable_frames": unusable,
         "corrupt_records": getattr(stats, "corrupt", 0),
+        "truncated": truncated,  # the recording ended inside a record (a writer that was killed)
         "situations": len(learner.situations),
         "smoothness": learner.smoothness(),
         "frames_per_s": round(len(actions) / wall, 1) if wall > 0 else None,

@@ -164,6 +164,8 @@ def test_foreign_or_damaged_files_are_refused(tmp_path: Path, content: bytes) ->
 def test_missing_recording(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="no such recording"):
         Player(tmp_path / "nope.rlsrec")
+    with pytest.raises(RecordingError, match="is a folder, not a recording file"):
+        Player(tmp_path)
     with pytest.raises(FrameSourceError):
         open_frame_source(f"replay://{tmp_path / 'nope.rlsrec'}")
 

@@ -209,3 +209,14 @@ def test_names_are_resolved_when_the_session_opens(monkeypatch: pytest.MonkeyPat
         check(ZenohConfig(connect=("tcp/evil:7447",), allow_remote=True))
     with pytest.raises(LinkConfigError, match="wildcard"):
         zenoh_config.open_session(ZenohConfig(listen=("tcp/evil:7447",), allow_remote=True))
+
+
+def test_a_port_in_use_is_one_line_without_zenoh_source_paths() -> None:
+    from bridge.errors import ZenohSessionError
+    from bridge.zenoh_config import free_tcp_port, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    with open_session(ZenohConfig(listen=(endpoint,))), pytest.raises(ZenohSessionError) as info:
+        open_session(ZenohConfig(listen=(endpoint,)))
+    message = str(info.value)
+    assert "Address already in use" in message and ".rs:" not in message and "\n" not in message

@@ -209,7 +209,10 @@ def test_recorded_wire_traffic_replays_deterministically(tmp_path: Path) -> None
     a = replay(rec, seed=3)
     b = replay(rec, seed=3)
     c = replay(rec, seed=4)
-    assert a["frames"] >= 300 and a["unusable_frames"] == 0
+    assert a["frames"] >= 300 and a["unusable_frames"] == 0 and a["truncated"] is False
+    cut = tmp_path / "cut.rlrec"  # a recorder killed mid-record leaves a torn tail: reported
+    cut.write_bytes(rec.read_bytes()[:-7])
+    assert replay(cut, seed=3)["truncated"] is True
     assert a["actions_sha256"] == b["actions_sha256"]  # same seed, same knowledge: same actions
     assert a["actions_sha256"] != c["actions_sha256"]  # exploration draws differ with the seed
     # a replay never silently replaces a learned knowledge base
