@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -462,6 +463,29 @@ def _field(table: Any, key: str, path: Path, where: str, kind: Any, default: Any
     return float(value) if kind is float else value
 
 
+_SEGMENT_KEYS: dict[str, frozenset[str]] = {
+    "straight": frozenset({"kind", "length_m"}),
+    "arc": frozenset({"kind", "length_m", "radius_m"}),
+    "clothoid": frozenset({"kind", "length_m", "curvature_start_1pm", "curvature_end_1pm"}),
+}
+_TABLE_KEYS: dict[str, frozenset[str]] = {
+    "": frozenset({"track", "marks", "segment", "centreline", "generator"}),
+    "track.": frozenset({"name", "closed", "lane_width_m", "start_s_m", "x0_m", "y0_m", "heading0_rad"}),
+    "marks.": frozenset({"width_m", "dash_m", "gap_m"}),
+    "centreline.": frozenset({"points_m"}),
+    "generator.": frozenset({"seed", "length_m", "max_curvature_1pm", "max_curvature_rate_1pm2"}),
+}
+
+
+def _no_unknown(table: Mapping[str, Any], allowed: frozenset[str], path: Path, where: str) -> None:
+    """A misspelt key would silently fall back to a default: name it instead."""
+    unknown = sorted(str(k) for k in table if k not in allowed)
+    if unknown:
+        raise TrackFileError(
+            f"{path}: unknown field(s) {', '.join(repr(where + k) for k in unknown)}; known here: {', '.join(sorted(allowed))}"
+        )
+
+
 def _segments_to_curvature(segments: list[Any], path: Path) -> FloatArray:
     ds = SAMPLE_SPACING_M
     parts: list[FloatArray] = [np.zeros(1)]
@@ -471,6 +495,8 @@ def _segments_to_curvature(segments: list[Any], path: Path) -> FloatArray:
         if not isinstance(seg, dict):
             raise TrackFileError(f"{path}: field 'segment[{i}]' must be a table")
         kind = _field(seg, "kind", path, where, str)
+        if kind in _SEGMENT_KEYS:
+            _no_unknown(seg, _SEGMENT_KEYS[kind], path, where)
         length = _field(seg, "length_m", path, where, float)
         if not (0 < length <= MAX_TRACK_LENGTH_M):
             raise TrackFileError(
@@ -519,6 +545,8 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
     track = data.get("track")
     if not isinstance(track, dict):
         raise TrackFileError(f"{path}: table '[track]' is missing")
+    _no_unknown(data, _TABLE_KEYS[""], path, "")
+    _no_unknown(track, _TABLE_KEYS["track."], path, "track.")
     closed = _field(track, "closed", path, "track.", bool)
     lane_width = _field(track, "lane_width_m", path, "track.", float, 3.0)
     if not (1.5 <= lane_width <= 10.0):
@@ -528,6 +556,7 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
     marks_t = data.get("marks", {})
     if not isinstance(marks_t, dict):
         raise TrackFileError(f"{path}: field 'marks' must be a table")
+    _no_unknown(marks_t, _TABLE_KEYS["marks."], path, "marks.")
     try:
         marks = MarkSpec(
             width_m=_field(marks_t, "width_m", path, "marks.", float, 0.15),
@@ -567,6 +596,8 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
         )
     if way == "centreline":
         cl = data["centreline"]
+        if isinstance(cl, dict):  # a non-table is named by _field below
+            _no_unknown(cl, _TABLE_KEYS["centreline."], path, "centreline.")
         pts = _field(cl, "points_m", path, "centreline.", list[list[float]])
         try:
             arr = np.asarray(pts, dtype=np.float64)
@@ -587,6 +618,7 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
     gen = data["generator"]
     if not isinstance(gen, dict):
         raise TrackFileError(f"{path}: field 'generator' must be a table")
+    _no_unknown(gen, _TABLE_KEYS["generator."], path, "generator.")
     try:
         cfg = GeneratorConfig(
             seed=_field(gen, "seed", path, "generator.", int, 0),

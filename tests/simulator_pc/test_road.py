@@ -177,6 +177,14 @@ points_m = [[0, 0], [100, 0], [100, 80], [0, 80]]
         ("[track]\nclosed = true\n[generator]\nlength_m = 1e12\n", "length_m must be in [50, 100000]"),
         ("[track]\nclosed = true\nstart_s_m = -3.0\n[generator]\nseed = 1\n", "'track.start_s_m' must be in [0,"),
         ("[track]\nclosed = true\n[marks]\ndash_m = inf\n[generator]\nseed = 1\n", "'marks.dash_m': expected a finite number"),
+        # a misspelt key would silently fall back to its default: named instead
+        ("[track]\nclosed = true\nlane_widht_m = 3.5\n[generator]\nseed = 1\n", "unknown field(s) 'track.lane_widht_m'"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius=40\n", "unknown field(s) 'segment[0].radius'"),
+        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=10\nradius_m=40\n", "unknown field(s) 'segment[0].radius_m'"),
+        ("[track]\nclosed = true\n[marks]\ngap = 6\n[generator]\nseed = 1\n", "unknown field(s) 'marks.gap'"),
+        ("[track]\nclosed = true\n[generator]\nseeds = 1\n", "unknown field(s) 'generator.seeds'"),
+        ("[track]\nclosed = true\n[centreline]\npoints = [[0, 0], [1, 0]]\n", "unknown field(s) 'centreline.points'"),
+        ("[track]\nclosed = true\n[generater]\nseed = 1\n", "unknown field(s) 'generater'"),
     ],
 )
 def test_malformed_track_files_name_file_field_and_problem(tmp_path: Path, text: str, needle: str) -> None:
