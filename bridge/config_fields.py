@@ -115,3 +115,16 @@ def _problem(value: Any, kind: Any, name: str) -> tuple[str, str] | None:
     if kind in (dict, Mapping) or origin in (dict, Mapping):
         return None if isinstance(value, Mapping) else (name, f"expected a table, got {shown(value)}")
     return None
+
+
+def positive_int_arg(text: str) -> int:
+    """argparse type for a count given on the command line: an integer >= 1."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value

@@ -58,6 +58,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bridge.config_fields import positive_int_arg
 from system_pc.errors import ConfigError, SystemPcError
 from system_pc.smoothness import DEFAULT_LAM, smoothness, spline_q
 
@@ -125,16 +126,6 @@ class Settings:
         return max(10, self.actions // 200)
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def _probability(text: str) -> float:
     try:
         value = float(text)
@@ -166,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("name", choices=EXPERIMENTS, help="which experiment")
-    p.add_argument("--actions", type=_positive_int, help="actions per learning run (default: "
+    p.add_argument("--actions", type=positive_int_arg, help="actions per learning run (default: "
                    + ", ".join(f"{k} {v[0]}" for k, v in BUDGETS.items()) + ")")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--track", default="gentle", help="training track: built-in name or file")
@@ -175,12 +166,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", default="compact", help="vehicle preset")
     p.add_argument("--noise", default="svideo", help="analog noise preset")
     p.add_argument("--jpeg-quality", type=int, default=85)
-    p.add_argument("--eval-steps", type=_positive_int, help="steps of each evaluation drive "
+    p.add_argument("--eval-steps", type=positive_int_arg, help="steps of each evaluation drive "
                    f"(default {EVAL_STEPS[0]}, --quick {EVAL_STEPS[1]})")
     p.add_argument("--alpha", type=_probability, help="learning rate (not for 'alpha')")
     p.add_argument("--gamma", type=_probability, help="discount factor")
     p.add_argument("--epsilon", type=_probability, help="exploration (not for 'epsilon')")
-    p.add_argument("--min-count", type=_positive_int, default=3,
+    p.add_argument("--min-count", type=positive_int_arg, default=3,
                    help="hide Q-values updated fewer times (default 3)")
     p.add_argument("--out", type=Path, help="output folder (default runs/experiments/NAME)")
     p.add_argument("--quick", action="store_true", help="CI-sized budgets")

@@ -13,19 +13,10 @@ import json
 import sys
 from pathlib import Path
 
+from bridge.config_fields import positive_int_arg
 from bridge.errors import BridgeError
 from bridge.realtime import priority_arg
 from system_pc.errors import SystemPcError
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -33,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     lp = sub.add_parser("loop", help="run the two-PC learning loop locally and print a summary")
-    lp.add_argument("--actions", type=_positive_int, default=3000, help="actions the System-PC takes (default 3000)")
+    lp.add_argument("--actions", type=positive_int_arg, default=3000, help="actions the System-PC takes (default 3000)")
     lp.add_argument("--track", default="gentle")
     lp.add_argument("--vehicle", default="compact")
     lp.add_argument("--noise", default="svideo")

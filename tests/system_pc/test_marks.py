@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -93,18 +94,25 @@ def render(track: str, s: float, d: float, dpsi: float, color: str = "gray") -> 
     return img, gt, d, road.heading_error(s, yaw)
 
 
-@pytest.mark.parametrize(("track", "s", "d", "dpsi"), [("gentle", 20.0, 0.0, 0.0), ("gentle", 150.0, 1.0, -0.05), ("twisty", 300.0, -0.8, 0.04)])
-def test_full_search_on_a_rendered_frame(track: str, s: float, d: float, dpsi: float) -> None:
-    img, gt, d_true, psi_true = render(track, s, d, dpsi)
-    det = MarkDetector(CAM, MarkConfig(search="full"))
-    obs = det.detect(scan_bands(img, det.geometry))
-    assert obs.found and obs.full_search and not obs.guided
+def _assert_marks_match_truth(obs: Any, gt: np.ndarray, det: MarkDetector) -> np.ndarray:
+    """At least 10 marks found on the scan rows, median error < 0.4 px, max < 2 px, and a fit;
+    returns the truth on the scan rows."""
     truth = gt[:, det.geometry.rows_px]
     ok = obs.valid & np.isfinite(truth)
     assert np.count_nonzero(ok) >= 10
     err = np.abs(obs.columns_px[ok] - truth[ok])
     assert np.median(err) < 0.4 and np.max(err) < 2.0
     assert obs.fit is not None
+    return truth
+
+
+@pytest.mark.parametrize(("track", "s", "d", "dpsi"), [("gentle", 20.0, 0.0, 0.0), ("gentle", 150.0, 1.0, -0.05), ("twisty", 300.0, -0.8, 0.04)])
+def test_full_search_on_a_rendered_frame(track: str, s: float, d: float, dpsi: float) -> None:
+    img, gt, d_true, psi_true = render(track, s, d, dpsi)
+    det = MarkDetector(CAM, MarkConfig(search="full"))
+    obs = det.detect(scan_bands(img, det.geometry))
+    assert obs.found and obs.full_search and not obs.guided
+    truth = _assert_marks_match_truth(obs, gt, det)
     # one frame from scratch: the road under the vehicle is not in view, so an S-bend's changing
     # curvature trades against heading and offset (tracking over frames does much better)
     assert abs(obs.fit.lateral_offset_m - d_true) < 0.2
@@ -202,12 +210,7 @@ def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float,
     obs = det.detect(scan_bands(img, det.geometry))
     assert obs.found and obs.guided and not obs.full_search, det.last_trigger
     assert det.last_trigger == "seeded:start"
-    truth = gt[:, det.geometry.rows_px]
-    ok = obs.valid & np.isfinite(truth)
-    assert np.count_nonzero(ok) >= 10
-    err = np.abs(obs.columns_px[ok] - truth[ok])
-    assert np.median(err) < 0.4 and np.max(err) < 2.0
-    assert obs.fit is not None
+    truth = _assert_marks_match_truth(obs, gt, det)
     assert abs(obs.fit.lateral_offset_m - d_true) < 0.2
     assert abs(obs.fit.heading_error_rad - psi_true) < 0.06
     # no solid line where the truth has none (the guided search, seeded or not, may take the
