@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from system_pc import kernels
 from system_pc.camera_model import CameraModel
 from system_pc.errors import KnowledgeError, PerceptionConfigError, PerceptionInputError
 from system_pc.lane_model import (
@@ -515,22 +516,6 @@ def find_candidates(
     return _pack(rows, x1, x2, sv / thr[rows], R, config.max_candidates_per_row)
 
 
-def _vertex2(v: FloatArray, j: IntArray, rows: IntArray) -> FloatArray:
-    """Sub-pixel offset of the maximum of v[rows, j] (v is 2-D) from a parabola (-inf safe)."""
-    n = v.shape[1]
-    b = v[rows, j]
-    a = v[rows, np.maximum(j - 1, 0)]
-    c = v[rows, np.minimum(j + 1, n - 1)]
-    fb = b > -np.inf
-    a = np.where((a > -np.inf) & fb, a, 0.0)
-    c = np.where((c > -np.inf) & fb, c, 0.0)
-    b = np.where(fb, b, 0.0)
-    den = a - 2.0 * b + c
-    okd = np.abs(den) > 1e-9
-    off = np.where(okd, 0.5 * (a - c) / np.where(okd, den, 1.0), 0.0)
-    return np.minimum(np.maximum(off, -0.5), 0.5)
-
-
 def _parabola(d: FloatArray, base: IntArray, i: IntArray, W: int) -> FloatArray:
     """Sub-pixel offset of the extremum of flat d at row base + i from a parabola through 3 samples."""
     a, b, c = d[base + np.maximum(i - 1, 0)], d[base + i], d[base + np.minimum(i + 1, W)]
@@ -891,41 +876,22 @@ class MarkDetector:
         self._travel_m: float | None = None
         self._thr: FloatArray | None = None
         self._thr_age = 0
-        self._row_base = np.arange(g.n_rows) * (g.width_px + 1)
         self._sub = np.arange(0, g.width_px + 1, 4)
+        # how far from a stripe's centre its edges are looked for, per row [px]
         self._reach = np.ceil(g.max_width_px / 2.0 + 1.0).astype(np.int64)
-        self._reach_offs = np.arange(int(self._reach.max()) + 1)
-        self._inreach = self._reach_offs[None, None, :] <= self._reach[None, :, None]
-        self._mr = np.arange(N_MARKS * g.n_rows)
         # constants of the guided search (`_track`), all per scan row or per (mark, row) window
         R, W, M = g.n_rows, g.width_px, N_MARKS
         self._cs2 = np.zeros((R, W + 1))
         self._sw_col = g.stripe_px[:, None].astype(np.float64)
         self._fl_col = g.flank_px[:, None].astype(np.float64)
         self._fits_sub = g.fits[:, self._sub]
+        self._sub_index = {name: g.index[name][:, self._sub] for name in ("in_a", "in_b", "l_a", "l_b")}
+        self._no_table = np.ones(1)
         self._gate_lo = np.ascontiguousarray(np.broadcast_to(-self._gate_px[None, :], (M, R)))
         self._gate_hi = np.ascontiguousarray(np.broadcast_to(self._gate_px[None, :], (M, R)))
         self._windows_key: object = None
         self._windows_cache: tuple[FloatArray, FloatArray, FloatArray | None] = (self._gate_lo, self._gate_hi, None)
         self._solid_col = self._solid[:, None]
-        self._half_w = g.stripe_px / 2.0
-        # the stripe operator starting at x fits inside row r for fit_lo[r] <= x <= fit_hi[r]
-        self._fit_lo = (g.gap_px + g.flank_px)[None, :]
-        self._fit_hi = (W - g.stripe_px - g.gap_px - g.flank_px)[None, :]
-        self._row_base3 = self._row_base[None, :, None]
-        self._prob_base = (np.arange(M * R) * (2 * self.config.temporal_range_px + 1)).reshape(M, R, 1)
-        self._prior_base = (np.arange(M * R) * self.config.statistics_bins).reshape(M, R, 1)
-        self._step3 = np.array([-1, 0, 1])[:, None]
-        # edge search: side 0 = left of the stripe (rising edge), side 1 = right (falling edge)
-        self._op4 = g.operator_px[None, None, :, None]
-        self._w_minus_op4 = W - self._op4
-        self._side_offs = np.stack([-self._reach_offs, self._reach_offs])[:, None, None, :]
-        self._row_base4 = self._row_base[None, None, :, None]
-        self._sign4 = np.array([1.0, -1.0])[:, None, None, None]
-        self._sign2 = np.repeat([-1.0, 1.0], M * R)
-        self._mr2 = np.arange(2 * M * R)
-        self._edge_lo = (g.operator_px + 1)[None, :]
-        self._edge_hi = (W - g.operator_px - 1)[None, :]
         self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
         self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
         self._param_limits = 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])
@@ -1130,15 +1096,18 @@ class MarkDetector:
         rows_per_mark = np.count_nonzero(inl, axis=1)
         return int(np.count_nonzero(rows_per_mark >= self.config.min_rows)) >= 2
 
-    def _row_stats(self, cleft: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
+    def _row_stats(self, cs: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
         """Detection threshold per row from every 4th column (as `find_candidates`).
 
-        ``cleft`` (R, W+1) is the left contrast ``inner - left flank`` of the stripe operator
-        at every start column. Medians by partial sorting (the same order statistics as a sort).
+        ``cs`` (R * (W+1),) flat: the rows' cumulative sums; the left contrast ``inner - left
+        flank`` of the stripe operator is formed at every 4th start column. Medians by partial
+        sorting (the same order statistics as a sort).
         """
         cfg = self.config
-        sub = self._sub
-        cl = np.where(self._fits_sub, cleft[:, sub], 0.0)
+        ix = self._sub_index
+        inner = (cs[ix["in_b"]] - cs[ix["in_a"]]) / self._sw_col
+        cleft = inner - (cs[ix["l_b"]] - cs[ix["l_a"]]) / self._fl_col
+        cl = np.where(self._fits_sub, cleft, 0.0)
         mid = cl.shape[1] // 2
         med = np.partition(cl, mid, axis=1)[:, mid : mid + 1]
         sigma = 1.4826 * np.partition(np.abs(cl - med), mid, axis=1)[:, mid]
@@ -1172,10 +1141,9 @@ class MarkDetector:
         same mark on the row below are dropped (vertical table), and the road model is refitted
         from the previous frame's. None when that fails: the caller falls back to the full search.
 
-        All (mark, row) windows are searched in one pass: the stripe response of every row is
-        formed once from the rows' cumulative sums, each window reads its stretch of it, and
-        the peak, its sub-pixel position, both edges and the database's probabilities are
-        array lookups over all windows at once.
+        All (mark, row) windows are searched in one compiled pass (`kernels.window_search`):
+        each window reads the stripe response from its row's cumulative sums, and the peak, its
+        sub-pixel position, both edges and the database's probability come out per window.
 
         ``seeded``: no previous frame to start from (an episode start, a lost track, or the
         guided search just failed): each mark is searched inside the window of its learned
@@ -1201,93 +1169,36 @@ class MarkDetector:
             self._track_fail = "view"
             return None
         cs2 = self._cs2
-        np.cumsum(bands, axis=1, out=cs2[:, 1:])
-        cs = cs2.ravel()
-        # the stripe response S(x) = min(inner - left flank, inner - right flank) on every row
-        ix = g.index
-        inner = (cs[ix["in_b"]] - cs[ix["in_a"]]) / self._sw_col
-        c_left = inner - (cs[ix["l_b"]] - cs[ix["l_a"]]) / self._fl_col
-        c_right = inner - (cs[ix["r_b"]] - cs[ix["r_a"]]) / self._fl_col
-        s_row = np.minimum(c_left, c_right).ravel()
+        kernels.row_cumsum(np.ascontiguousarray(bands, dtype=np.float32), cs2)
         # the rows' noise and brightness move slowly: their threshold is renewed every 4th frame
         if self._thr is None or self._thr_age >= 4:
-            self._thr = self._row_stats(c_left, bands)
+            self._thr = self._row_stats(cs2.ravel(), bands)
             self._thr_age = 0
         self._thr_age += 1
         thr = self._thr
-        # box starts x of the stripe operator whose centre x + w/2 lies in the window (+1 each side)
-        half_w = self._half_w
-        pz = np.where(use, prev, 0.0)
-        x_lo = np.floor(pz + lo - half_w).astype(np.int64) - 1
-        x_hi = np.ceil(pz + hi - half_w).astype(np.int64) + 1
-        span = np.where(use, x_hi - x_lo + 1, 0)
-        n = int(span.max())
+        if seeded:
+            # the learned prior of the mark's column, relative to uniform: a pick's score is its
+            # stripe response in threshold units (a log likelihood ratio scale) plus the log prior
+            mode, table, cells = kernels.MODE_PRIOR, prior_prob, stats.bins
+        elif learned:
+            # the stripe response times P(change from the prediction) of the temporal table
+            assert prob is not None
+            mode, table, cells = kernels.MODE_TEMPORAL, prob, 2 * stats.range + 1
+        else:
+            mode, table, cells = kernels.MODE_GATE, self._no_table, 1
+        shape = prev.shape
+        valid, sv = np.empty(shape, dtype=bool), np.empty(shape)
+        centre, x1, x2 = np.empty(shape), np.empty(shape), np.empty(shape)
+        n, n_peaks = kernels.window_search(
+            cs2, np.ascontiguousarray(prev), use, np.ascontiguousarray(lo), np.ascontiguousarray(hi), g.stripe_px, g.flank_px, g.gap_px, g.operator_px, self._reach, thr,
+            thr * cfg.window_threshold_ratio, mode, table, cells, stats.range, stats.scale, valid, centre, x1, x2, sv,
+        )
         if n <= 2:
             self._track_fail = "window"
             return None
-        ar = np.arange(n)
-        xs = x_lo[:, :, None] + ar  # (M, R, n)
-        # inside the window, and where the operator fits inside the row (an interval per row)
-        a_lo = self._fit_lo - x_lo
-        a_hi = np.where(use, np.minimum(x_hi, self._fit_hi) - x_lo, -1)
-        ok = (ar >= a_lo[:, :, None]) & (ar <= a_hi[:, :, None])
-        xb = self._row_base3 + np.minimum(np.maximum(xs, 0), W)
-        S = np.where(ok, s_row[xb], -1e9)
-        if seeded:
-            # the learned prior of the mark's column, relative to uniform
-            b = ((xs + half_w[:, None]) * (stats.bins / W)).astype(np.int64)
-            b = np.minimum(np.maximum(b, 0), stats.bins - 1)
-            # log posterior up to a constant: the stripe response in threshold units (a log
-            # likelihood ratio scale) plus the log prior against uniform
-            score_s = np.maximum(S / thr[None, :, None] + prior_prob[self._prior_base + b], 0.0) + 1e-6
-        elif learned:
-            assert prob is not None
-            # the change from the prediction, in cells of the temporal table (x / 1.0 == x)
-            change = xs + half_w[:, None] - pz[:, :, None]
-            if stats.scale != 1.0:
-                change = change / stats.scale
-            dj = np.rint(change).astype(np.int64) + stats.range
-            dj = np.minimum(np.maximum(dj, 0), 2 * stats.range)
-            score_s = S * prob[self._prob_base + dj]
-        else:
-            score_s = S
-        low = (thr * cfg.window_threshold_ratio)[None, :, None]
-        mid = S[:, :, 1:-1]
-        peak = np.zeros(S.shape, dtype=bool)
-        np.logical_and(mid >= S[:, :, :-2], mid > S[:, :, 2:], out=peak[:, :, 1:-1])
-        peak &= low <= S
-        score = np.where(peak, score_s, -1.0)
-        j = np.argmax(score, axis=2)
-        jf = self._mr * n + j.ravel()
-        valid = (score.ravel()[jf] > 0).reshape(j.shape)
-        if np.count_nonzero(valid) < cfg.min_points:
+        if n_peaks < cfg.min_points:
             self._track_fail = "points"
             return None
-        # sub-pixel peak from a parabola through S at j-1, j, j+1
-        sm, sv, sp = S.ravel()[np.minimum(np.maximum(jf + self._step3, self._mr * n), self._mr * n + (n - 1))].reshape((3,) + j.shape)
-        den = sm - 2.0 * sv + sp
-        okd = valid & (np.abs(den) > 1e-9)
-        dp = np.where(okd, 0.5 * (sm - sp) / np.where(okd, den, 1.0), 0.0)
-        centre0 = x_lo + j + np.minimum(np.maximum(dp, -0.5), 0.5) + half_w
-        # edges from the box derivative on both sides of the stripe (left and right at once)
-        k = self._op4
-        c_int = np.rint(np.where(valid, centre0, 0.0)).astype(np.int64)[None, :, :, None]
-        side = np.minimum(np.maximum(c_int + self._side_offs, k), self._w_minus_op4)  # (2, M, R, L)
-        bs = self._row_base4 + side
-        der = np.where(self._inreach, (cs[bs + k] - 2.0 * cs[bs] + cs[bs - k]) / k * self._sign4, -np.inf)
-        nl = der.shape[3]
-        der2 = der.reshape(-1, nl)
-        rows2 = self._mr2
-        a = np.argmax(der2, axis=1)
-        m12 = der2[rows2, a].reshape((2,) + j.shape)
-        e12 = (side.reshape(-1, nl)[rows2, a] + self._sign2 * _vertex2(der2, a, rows2)).reshape((2,) + j.shape)
-        m1, m2 = m12
-        e1, e2 = e12
-        good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
-        x1 = np.where(good, e1, centre0 - half_w)
-        x2 = np.where(good, e2, centre0 + half_w)
-        valid &= (x1 >= self._edge_lo) & (x2 <= self._edge_hi)
-        centre = (x1 + x2) / 2.0
         # one stripe cannot be two marks: the weaker claim loses
         strength = np.where(valid, sv / thr[None, :], 0.0)
         near = np.abs(centre[:, None, :] - centre[None, :, :]) < 1.0

@@ -1,0 +1,208 @@
+"""Compiled inner loops of perception's per-frame hot path (numba, ahead of the first frame).
+
+The guided mark search (`system_pc.marks.MarkDetector._track`) visits every (mark, row) window
+of a frame, a few dozen pixels each. As numpy array expressions it took ~150 small array calls
+a frame (~0.5 ms at 320x240); these loops do the same arithmetic, in the same order, in one call
+of a few tens of µs, so the results are the same to the last bit (checked on recorded drives,
+see the tests).
+
+Compiled for their one signature when this module is imported (so never in the middle of a run,
+and an array of another type or layout is a TypeError, not a silent second compilation) and
+cached next to this file (``cache=True``: a later import loads the machine code; where the
+folder is not writable numba compiles in memory at each start, ~2 s). ``nogil=True``: while a frame is searched
+the process's link threads (zenoh, CAN) keep running.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+MODE_GATE = 0
+"""Window scores: the stripe response alone (fixed gate, cells not learned yet)."""
+MODE_TEMPORAL = 1
+"""Window scores: stripe response x P(change from the previous frame's prediction)."""
+MODE_PRIOR = 2
+"""Window scores: stripe response in threshold units + log prior of the column (seeded search)."""
+
+
+@njit("void(float32[:, ::1], float64[:, ::1])", cache=True, nogil=True)
+def row_cumsum(bands: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """out[r, 0] = 0, out[r, x + 1] = sum(bands[r, :x + 1]) in float64 (as np.cumsum into float64)."""
+    R, W = bands.shape
+    for r in range(R):
+        acc = 0.0
+        out[r, 0] = 0.0
+        for x in range(W):
+            acc += np.float64(bands[r, x])
+            out[r, x + 1] = acc
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _stripe(cs: np.ndarray, r: int, x: int, sw: int, fl: int, gp: int) -> float:  # pragma: no cover
+    """Stripe response at box start x: min(inner - left flank, inner - right flank) (fits the row)."""
+    inner = (cs[r, x + sw] - cs[r, x]) / np.float64(sw)
+    c_left = inner - (cs[r, x - gp] - cs[r, x - gp - fl]) / np.float64(fl)
+    c_right = inner - (cs[r, x + sw + gp + fl] - cs[r, x + sw + gp]) / np.float64(fl)
+    return min(c_left, c_right)
+
+
+_WINDOW_SEARCH = (
+    "UniTuple(int64, 2)(float64[:, ::1], float64[:, ::1], boolean[:, ::1], float64[:, ::1], float64[:, ::1],"
+    " int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], float64[::1], float64[::1],"
+    " int64, float64[::1], int64, int64, float64,"
+    " boolean[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])"
+)
+
+
+@njit(_WINDOW_SEARCH, cache=True, nogil=True)
+def window_search(  # pragma: no cover - compiled
+    cs: np.ndarray,
+    prev: np.ndarray,
+    use: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    stripe: np.ndarray,
+    flank: np.ndarray,
+    gap: np.ndarray,
+    op: np.ndarray,
+    reach: np.ndarray,
+    thr: np.ndarray,
+    low: np.ndarray,
+    mode: int,
+    table: np.ndarray,
+    table_cells: int,
+    t_range: int,
+    t_scale: float,
+    out_valid: np.ndarray,
+    out_centre: np.ndarray,
+    out_x1: np.ndarray,
+    out_x2: np.ndarray,
+    out_peak: np.ndarray,
+) -> tuple[int, int]:
+    """The guided search's windows, all (mark, row) at once: the best stripe peak in each.
+
+    ``cs`` (R, W+1): the rows' cumulative sums (`row_cumsum`). Per (mark, row) window (M, R):
+    ``prev`` the previous frame's predicted column, ``use`` whether it is searched, ``lo``/``hi``
+    the window around ``prev`` [px]. Per row (R,): the stripe operator's ``stripe``/``flank``/
+    ``gap`` sizes, the edge operator's half size ``op``, the edge search ``reach`` [px], the
+    detection threshold ``thr`` and the weakest accepted peak ``low``. ``mode``/``table``: how a
+    peak is scored (`MODE_GATE`, `MODE_TEMPORAL` with the flat (M*R*(2T+1)) probability table,
+    `MODE_PRIOR` with the flat (M*R*B) log prior ratio; ``table_cells`` = 2T+1 or B).
+
+    Every window is laid out over the same number of positions n (the widest window): box
+    starts x_lo + a, a in [0, n), x_lo one below the window; positions outside the window or
+    where the operator does not fit the row score -1e9. A peak is an interior position >= its
+    left and > its right neighbour, at least ``low``. The best-scoring peak gets a sub-pixel
+    position (parabola through its neighbours) and both edges from the box derivative's
+    strongest response within ``reach`` on each side (sub-pixel too); where the edges are not
+    clear the stripe's nominal width is used.
+
+    Out (M, R): ``out_valid`` (a peak, both edges inside the row), ``out_centre``, ``out_x1``,
+    ``out_x2`` [px], ``out_peak`` (the stripe response at the peak). Returns (n, number of
+    windows with a peak before the edge check); n <= 2 means no window to search.
+    """
+    M, R = prev.shape
+    W = cs.shape[1] - 1
+    x_lo = np.zeros((M, R), dtype=np.int64)
+    a_lo = np.zeros((M, R), dtype=np.int64)
+    a_hi = np.full((M, R), -1, dtype=np.int64)
+    n = 0
+    for m in range(M):
+        for r in range(R):
+            hw = stripe[r] / 2.0
+            pz = prev[m, r] if use[m, r] else 0.0
+            xl = np.int64(np.floor(pz + lo[m, r] - hw)) - 1
+            xh = np.int64(np.ceil(pz + hi[m, r] - hw)) + 1
+            x_lo[m, r] = xl
+            a_lo[m, r] = gap[r] + flank[r] - xl
+            if use[m, r]:
+                a_hi[m, r] = min(xh, W - stripe[r] - gap[r] - flank[r]) - xl
+                n = max(n, xh - xl + 1)
+    if n <= 2:
+        return n, 0
+    n_peaks = 0
+    reach_max = 0
+    for r in range(R):
+        reach_max = max(reach_max, reach[r])
+    S = np.empty(n)
+    for m in range(M):
+        for r in range(R):
+            sw, fl, gp = stripe[r], flank[r], gap[r]
+            hw = sw / 2.0
+            xl = x_lo[m, r]
+            al, ah = a_lo[m, r], a_hi[m, r]
+            for a in range(n):
+                S[a] = _stripe(cs, r, xl + a, sw, fl, gp) if al <= a <= ah else -1e9
+            pz = prev[m, r] if use[m, r] else 0.0
+            cell = (m * R + r) * table_cells
+            best, j = -1.0, 0
+            for a in range(1, n - 1):
+                s = S[a]
+                if not (s >= S[a - 1] and s > S[a + 1] and low[r] <= s):
+                    continue
+                if mode == MODE_TEMPORAL:
+                    change = np.float64(xl + a) + hw - pz
+                    if t_scale != 1.0:
+                        change = change / t_scale
+                    dj = min(max(np.int64(np.rint(change)) + t_range, 0), 2 * t_range)
+                    score = s * table[cell + dj]
+                elif mode == MODE_PRIOR:
+                    b = min(max(np.int64((np.float64(xl + a) + hw) * (table_cells / W)), 0), table_cells - 1)
+                    score = max(s / thr[r] + table[cell + b], 0.0) + 1e-6
+                else:
+                    score = s
+                if score > best:
+                    best, j = score, a
+            valid = best > 0
+            sm, sv, sp = S[max(j - 1, 0)], S[j], S[min(j + 1, n - 1)]
+            out_peak[m, r] = sv
+            if not valid:
+                out_valid[m, r] = False
+                out_centre[m, r] = out_x1[m, r] = out_x2[m, r] = np.nan
+                continue
+            n_peaks += 1
+            den = sm - 2.0 * sv + sp
+            dp = 0.5 * (sm - sp) / den if abs(den) > 1e-9 else 0.0
+            centre0 = np.float64(xl + j) + min(max(dp, -0.5), 0.5) + hw
+            # edges: the box derivative's strongest response on each side of the stripe,
+            # side 0 rising (to the left), side 1 falling (to the right)
+            k = op[r]
+            c_int = np.int64(np.rint(centre0))
+            e1 = e2 = m1 = m2 = 0.0
+            for side in range(2):
+                sign = 1.0 if side == 0 else -1.0
+                step = -1 if side == 0 else 1
+                best_d, best_l = -np.inf, 0
+                for ll in range(reach[r] + 1):
+                    pos = min(max(c_int + step * ll, k), W - k)
+                    d = (cs[r, pos + k] - 2.0 * cs[r, pos] + cs[r, pos - k]) / k * sign
+                    if d > best_d:
+                        best_d, best_l = d, ll
+                # sub-pixel vertex through the neighbours of the maximum; a neighbour past the
+                # end of the reach counts as 0, one past the widest reach repeats the maximum
+                b_ = best_d
+                p = min(max(c_int + step * max(best_l - 1, 0), k), W - k)
+                a_ = (cs[r, p + k] - 2.0 * cs[r, p] + cs[r, p - k]) / k * sign
+                nb = min(best_l + 1, reach_max)
+                c_ = 0.0
+                if nb <= reach[r]:
+                    p = min(max(c_int + step * nb, k), W - k)
+                    c_ = (cs[r, p + k] - 2.0 * cs[r, p] + cs[r, p - k]) / k * sign
+                den2 = a_ - 2.0 * b_ + c_
+                off = 0.5 * (a_ - c_) / den2 if abs(den2) > 1e-9 else 0.0
+                off = min(max(off, -0.5), 0.5)
+                pos_best = min(max(c_int + step * best_l, k), W - k)
+                e = np.float64(pos_best) + (-1.0 if side == 0 else 1.0) * off
+                if side == 0:
+                    e1, m1 = e, best_d
+                else:
+                    e2, m2 = e, best_d
+            good = m1 >= 0.3 * sv and m2 >= 0.3 * sv and e2 > e1
+            x1 = e1 if good else centre0 - hw
+            x2 = e2 if good else centre0 + hw
+            out_x1[m, r] = x1
+            out_x2[m, r] = x2
+            out_valid[m, r] = x1 >= k + 1 and x2 <= W - k - 1
+            out_centre[m, r] = (x1 + x2) / 2.0
+    return n, n_peaks

@@ -1,0 +1,119 @@
+"""The compiled window search of the guided mark search, on synthetic scan rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from system_pc import kernels
+
+W = 320
+R = 2
+STRIPE = np.array([6, 4], dtype=np.int64)
+FLANK = np.array([4, 3], dtype=np.int64)
+GAP = np.array([1, 1], dtype=np.int64)
+OP = np.array([3, 2], dtype=np.int64)
+REACH = np.array([8, 6], dtype=np.int64)
+
+
+def rows_with_marks(centres: list[list[float]], widths: tuple[float, ...] = (6.0, 4.0), level: float = 80.0) -> np.ndarray:
+    """(R, W) float32 bands: a dark road with bright marks (area-sampled, sub-pixel edges)."""
+    x = np.arange(W, dtype=np.float64)
+    bands = np.full((R, W), level, dtype=np.float64)
+    for r, row in enumerate(centres):
+        for c in row:
+            a, b = c - widths[r] / 2.0, c + widths[r] / 2.0
+            cover = np.clip(np.minimum(x + 1.0, b) - np.maximum(x, a), 0.0, 1.0)
+            bands[r] += 120.0 * cover
+    return bands.astype(np.float32)
+
+
+def search(bands, prev, lo=-10.0, hi=10.0, use=None, mode=kernels.MODE_GATE, table=None, cells=1, t_range=0, thr=5.0):
+    cs = np.zeros((R, W + 1))
+    kernels.row_cumsum(bands, cs)
+    prev = np.asarray(prev, dtype=np.float64)
+    shape = prev.shape
+    use = np.isfinite(prev) if use is None else np.asarray(use)
+    out = [np.empty(shape, dtype=bool)] + [np.empty(shape) for _ in range(4)]
+    thr_r = np.full(R, thr)
+    n, peaks = kernels.window_search(
+        cs, prev, use, np.full(shape, lo), np.full(shape, hi), STRIPE, FLANK, GAP, OP, REACH, thr_r, 0.5 * thr_r,
+        mode, np.ones(1) if table is None else table, cells, t_range, 1.0, *out,
+    )
+    valid, centre, x1, x2, peak = out
+    return n, peaks, valid, centre, x1, x2, peak
+
+
+def test_cumsum_matches_numpy_float64() -> None:
+    rng = np.random.default_rng(3)
+    bands = (rng.random((R, W)) * 255).astype(np.float32)
+    cs = np.full((R, W + 1), np.nan)
+    kernels.row_cumsum(bands, cs)
+    assert np.array_equal(cs[:, 0], np.zeros(R))
+    assert np.array_equal(cs[:, 1:], np.cumsum(bands.astype(np.float64), axis=1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(30.0, 290.0), st.floats(30.0, 290.0), st.floats(-6.0, 6.0))
+def test_finds_a_mark_inside_its_window_at_sub_pixel_accuracy(c0: float, c1: float, miss: float) -> None:
+    bands = rows_with_marks([[c0], [c1]])
+    prev = [[c0 + miss, c1 - miss]]
+    n, peaks, valid, centre, x1, x2, peak = search(bands, prev)
+    assert n > 2 and peaks == 2
+    assert valid.all()
+    assert np.abs(centre[0] - [c0, c1]).max() < 0.25
+    # the edges bound the mark, about its width apart
+    assert np.abs((x2 - x1)[0] - [6.0, 4.0]).max() < 1.0
+    assert (peak > 0).all()
+
+
+def test_a_mark_outside_the_window_or_an_unused_window_is_not_found() -> None:
+    bands = rows_with_marks([[100.0], [200.0]])
+    n, peaks, valid, centre, *_ = search(bands, [[140.0, 200.0]], use=[[True, False]])
+    assert n > 2 and peaks == 0
+    assert not valid.any() and np.isnan(centre).all()
+    # no window at all: nothing searched
+    n, peaks, valid, *_ = search(bands, [[np.nan, np.nan]])
+    assert n <= 2 and peaks == 0
+
+
+def test_a_weak_stripe_below_the_threshold_is_no_peak() -> None:
+    bands = rows_with_marks([[100.0], [200.0]], level=80.0)
+    _, peaks, valid, *_ = search(bands, [[100.0, 200.0]], thr=1000.0)
+    assert peaks == 0 and not valid.any()
+
+
+def test_temporal_probabilities_choose_between_two_marks_in_one_window() -> None:
+    # two equal marks 8 px either side of the prediction; the table decides which one is taken
+    bands = rows_with_marks([[92.0, 108.0], [192.0, 208.0]])
+    t = 10
+    cells = 2 * t + 1
+    table = np.full(1 * R * cells, 0.01)
+    # row 0 prefers a move to the left (-8 px), row 1 to the right (+8 px)
+    table[0 * cells + t - 8] = 0.5
+    table[1 * cells + t + 8] = 0.5
+    _, peaks, valid, centre, *_ = search(bands, [[100.0, 200.0]], lo=-12.0, hi=12.0, mode=kernels.MODE_TEMPORAL, table=table, cells=cells, t_range=t)
+    assert peaks == 2 and valid.all()
+    assert centre[0, 0] == pytest.approx(92.0, abs=0.25)
+    assert centre[0, 1] == pytest.approx(208.0, abs=0.25)
+    # reversed preferences, reversed picks
+    table = np.full(1 * R * cells, 0.01)
+    table[0 * cells + t + 8] = 0.5
+    table[1 * cells + t - 8] = 0.5
+    _, _, _, centre, *_ = search(bands, [[100.0, 200.0]], lo=-12.0, hi=12.0, mode=kernels.MODE_TEMPORAL, table=table, cells=cells, t_range=t)
+    assert centre[0, 0] == pytest.approx(108.0, abs=0.25)
+    assert centre[0, 1] == pytest.approx(192.0, abs=0.25)
+
+
+def test_the_prior_mode_takes_the_column_the_prior_favours() -> None:
+    bands = rows_with_marks([[92.0, 108.0], [192.0, 208.0]])
+    bins = 32  # 10 px a bin at 320 px
+    table = np.full(R * bins, -3.0)
+    table[0 * bins + 10] = 2.0  # columns 100..110: the right one of row 0
+    table[1 * bins + 19] = 2.0  # columns 190..200: the left one of row 1
+    _, peaks, _, centre, *_ = search(bands, [[100.0, 200.0]], lo=-12.0, hi=12.0, mode=kernels.MODE_PRIOR, table=table, cells=bins)
+    assert peaks == 2
+    assert centre[0, 0] == pytest.approx(108.0, abs=0.25)
+    assert centre[0, 1] == pytest.approx(192.0, abs=0.25)
