@@ -206,3 +206,171 @@ def window_search(  # pragma: no cover - compiled
             out_valid[m, r] = x1 >= k + 1 and x2 <= W - k - 1
             out_centre[m, r] = (x1 + x2) / 2.0
     return n, n_peaks
+
+
+_FIT_SINGLE = (
+    "void(float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1],"
+    " float64[::1], float64[:, ::1], float64[::1], int64, float64, float64, float64[::1], float64[::1])"
+)
+
+
+@njit(_FIT_SINGLE, cache=True, nogil=True)
+def fit_single(  # pragma: no cover - compiled
+    x: np.ndarray,
+    y: np.ndarray,
+    offset: np.ndarray,
+    sigma_m: np.ndarray,
+    basis: np.ndarray,
+    init: np.ndarray,
+    mu: np.ndarray,
+    lam: np.ndarray,
+    lim: np.ndarray,
+    iterations: int,
+    huber: float,
+    tukey: float,
+    p_out: np.ndarray,
+    f_out: np.ndarray,
+) -> None:
+    """The robust Gauss-Newton road fit of `system_pc.lane_model.fit_single`, one hypothesis.
+
+    Points (n,): ground position ``x``/``y`` [m], the ``offset`` of the mark each belongs to,
+    its lateral uncertainty ``sigma_m``, the curvature basis at its distance ``basis`` (n, K).
+    Parameters (P = K + 2): start ``init``, Gaussian prior (``mu``, precision ``lam`` (P, P)),
+    box limits ``lim``. Huber weights for the first half of the ``iterations``, Tukey's
+    biweight after; the normal equations (with the prior and a 1e-6 damping) are solved by
+    Cholesky. Out: ``p_out`` the parameters, ``f_out`` (n,) the residuals at them [m].
+    """
+    n = x.shape[0]
+    P = init.shape[0]
+    K = P - 2
+    p = init.copy()
+    A = np.empty((P, P))
+    b = np.empty(P)
+    J = np.empty(P)
+    L = np.empty((P, P))
+    z_ = np.empty(P)
+    for it in range(iterations + 1):
+        d, psi = p[0], p[1]
+        sp, cp = np.sin(psi), np.cos(psi)
+        last = it == iterations
+        if not last:
+            for a in range(P):
+                acc = 0.0
+                for c in range(P):
+                    A[a, c] = lam[a, c]
+                    acc += lam[a, c] * (p[c] - mu[c])
+                A[a, a] += 1e-6
+                b[a] = acc
+        for i in range(n):
+            k = 0.0
+            for j in range(K):
+                k += basis[i, j] * p[2 + j]
+            xi, yi, oi = x[i], y[i], offset[i]
+            lat = xi * sp + yi * cp
+            q = (xi * xi + yi * yi - oi * oi) / 2.0
+            jk = q + d * lat + d * d / 2.0  # df / d kappa_eff
+            fi = k * jk - lat - d + oi
+            f_out[i] = fi
+            if last:
+                continue
+            inv_s = 1.0 / sigma_m[i]
+            zz = abs(fi) * inv_s
+            if 2 * it < iterations:
+                rw = min(1.0, huber / max(zz, 1e-12))
+            else:
+                t = max(1.0 - (zz / tukey) ** 2, 0.0)
+                rw = t * t
+            w = inv_s * inv_s * rw
+            J[0] = k * (lat + d) - 1.0
+            J[1] = (k * d - 1.0) * (xi * cp - yi * sp)
+            for j in range(K):
+                J[2 + j] = jk * basis[i, j]
+            for a in range(P):
+                wa = w * J[a]
+                b[a] += wa * fi
+                for c in range(a, P):
+                    A[a, c] += wa * J[c]
+        if last:
+            break
+        # Cholesky of the symmetric positive definite normal matrix (upper triangle filled)
+        ok = True
+        for a in range(P):
+            for c in range(a + 1):
+                s = A[c, a]
+                for m in range(c):
+                    s -= L[a, m] * L[c, m]
+                if a == c:
+                    if s <= 0.0:
+                        ok = False
+                        break
+                    L[a, a] = np.sqrt(s)
+                else:
+                    L[a, c] = s / L[c, c]
+            if not ok:
+                break
+        if not ok:
+            p[:] = np.nan
+            continue
+        for a in range(P):
+            s = b[a]
+            for m in range(a):
+                s -= L[a, m] * z_[m]
+            z_[a] = s / L[a, a]
+        for a in range(P - 1, -1, -1):
+            s = z_[a]
+            for m in range(a + 1, P):
+                s -= L[m, a] * z_[m]
+            z_[a] = s / L[a, a]
+        for a in range(P):
+            p[a] = min(max(p[a] - z_[a], -lim[a]), lim[a])
+    p_out[:] = p
+
+
+@njit(
+    "void(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1],"
+    " float64[::1], float64[::1], float64[:, ::1], float64[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def predict_rows(  # pragma: no cover - compiled
+    params: np.ndarray,
+    offsets: np.ndarray,
+    gx0: np.ndarray,
+    gy0: np.ndarray,
+    gx1: np.ndarray,
+    gy1: np.ndarray,
+    g11: np.ndarray,
+    g01: np.ndarray,
+    g00: np.ndarray,
+    row_basis: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """`system_pc.lane_model.RowPredictor.predict`: the column of every mark on every scan row.
+
+    Rows at one distance each (ground(u) = g0 + u g1, no homography) with the rows' constant
+    terms ``g11`` = |g1|^2, ``g01`` = g0.g1, ``g00`` = |g0|^2 precomputed; ``out`` (M, R) gets the
+    root of a u^2 + b u + c0 continuous with -c0/b at a = 0, NaN where the mark misses the row.
+    """
+    d, psi = params[0], params[1]
+    n0, n1 = np.sin(psi), np.cos(psi)
+    R = gx0.shape[0]
+    K = row_basis.shape[1]
+    for r in range(R):
+        k = 0.0
+        for j in range(K):
+            k += row_basis[r, j] * params[2 + j]
+        one = 1.0 - k * d
+        na = gx0[r] * n0 + gy0[r] * n1
+        nb = gx1[r] * n0 + gy1[r] * n1
+        a = k * g11[r] / 2.0
+        b = k * g01[r] - one * nb
+        for m in range(offsets.shape[0]):
+            o = offsets[m]
+            cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
+            c0 = k * g00[r] / 2.0 - one * na + cc
+            disc = b * b - 4.0 * a * c0
+            if disc < 0:
+                out[m, r] = np.nan
+                continue
+            qq = -(b + (1.0 if b >= 0 else -1.0) * np.sqrt(disc)) / 2.0
+            out[m, r] = c0 / qq if abs(qq) > 1e-12 else np.nan

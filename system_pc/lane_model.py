@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from system_pc import kernels
 from system_pc.errors import PerceptionConfigError
 
 FloatArray = NDArray[np.float64]
@@ -475,35 +476,18 @@ def hough_hypotheses(
 
 
 # -------------------------------------------------------------------------------------------
-# Lean single-hypothesis versions for the tracking path (a few hundred microseconds a frame)
-
-
-try:  # the LAPACK solver behind np.linalg.solve, without its per-call error-state set-up
-    from numpy.linalg import _umath_linalg as _lapack
-
-    def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
-        """x with a x = b for one small system (NaN, not an exception, if a were singular)."""
-        return np.asarray(_lapack.solve1(a, b, signature="dd->d"))
-except (ImportError, AttributeError):  # pragma: no cover - another numpy layout
-
-    def _solve(a: FloatArray, b: FloatArray) -> FloatArray:
-        return np.asarray(np.linalg.solve(a, b))
+# Lean single-hypothesis versions for the tracking path (compiled: tens of microseconds a frame)
 
 
 _LIMITS: dict[int, FloatArray] = {}
 
 
-_DAMPING: dict[int, FloatArray] = {}
-
-
-def _limits(n_params: int) -> tuple[FloatArray, FloatArray]:
-    """|d|, |psi| and |kappa_j| limits of a parameter vector of length ``n_params`` and the
-    small diagonal damping of the normal equations (both cached per length)."""
+def _limits(n_params: int) -> FloatArray:
+    """|d|, |psi| and |kappa_j| limits of a parameter vector of length ``n_params`` (cached)."""
     lim = _LIMITS.get(n_params)
     if lim is None:
         lim = _LIMITS[n_params] = np.concatenate([PARAM_LIMITS_DPSI, np.full(n_params - 2, CURVATURE_LIMIT_1PM)])
-        _DAMPING[n_params] = np.eye(n_params) * 1e-6
-    return lim, _DAMPING[n_params]
+    return lim
 
 
 def fit_single(
@@ -519,39 +503,19 @@ def fit_single(
     huber: float = 2.0,
     tukey: float = 4.5,
 ) -> tuple[FloatArray, FloatArray]:
-    """`fit_lane` for one hypothesis over the active points only (1-D arrays): (params, f)."""
-    p = np.asarray(init, dtype=np.float64).copy()
-    n, P = len(x), len(p)
+    """`fit_lane` for one hypothesis over the active points only (1-D arrays): (params, f).
+
+    Compiled (`system_pc.kernels.fit_single`): the guided search fits every frame."""
+    p = np.empty(len(init))
+    f = np.empty(len(x))
     mu, lam = prior
-    lim, damping = _limits(P)
-    lam_d = lam + damping
-    inv_s = 1.0 / sigma_m
-    w0 = inv_s * inv_s
-    q = (x * x + y * y - offset * offset) / 2.0
-    nlim = -lim
-    J = np.empty((n, P))
-    f = np.zeros(n)
-    for it in range(iterations + 1):
-        d, psi = float(p[0]), float(p[1])
-        sp, cp = math.sin(psi), math.cos(psi)
-        k = basis @ p[2:]
-        lat = x * sp + y * cp
-        jk = q + d * lat + d * d / 2.0  # df / d kappa_eff
-        f = k * jk - lat - d + offset
-        if it == iterations:
-            break
-        J[:, 0] = k * (lat + d) - 1.0
-        J[:, 1] = (k * d - 1.0) * (x * cp - y * sp)
-        np.multiply(jk[:, None], basis, out=J[:, 2:])
-        z = np.abs(f) * inv_s
-        if 2 * it < iterations:
-            rw = np.minimum(1.0, huber / np.maximum(z, 1e-12))
-        else:
-            rw = np.square(np.maximum(1.0 - np.square(z / tukey), 0.0))
-        Jw = J * (w0 * rw)[:, None]
-        A = Jw.T @ J + lam_d
-        b = Jw.T @ f + lam @ (p - mu)
-        p = np.minimum(np.maximum(p - _solve(A, b), nlim), lim)
+    c64 = np.ascontiguousarray
+    kernels.fit_single(
+        c64(x, dtype=np.float64), c64(y, dtype=np.float64), c64(offset, dtype=np.float64),
+        c64(sigma_m, dtype=np.float64), c64(basis, dtype=np.float64), c64(init, dtype=np.float64),
+        c64(mu, dtype=np.float64), c64(lam, dtype=np.float64), _limits(len(p)), int(iterations),
+        float(huber), float(tukey), p, f,
+    )
     return p, f
 
 
@@ -571,30 +535,22 @@ class RowPredictor:
     ``b = k g0.g1 - (1 - k d) n.g1`` and ``c0 = k |g0|^2 / 2 - (1 - k d) n.g0 + cc``."""
 
     def __init__(self, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray) -> None:
-        self.o = np.asarray(offsets, dtype=np.float64)[:, None]
+        self.o = np.ascontiguousarray(offsets, dtype=np.float64)
         self.gx0, self.gy0 = g0[:, 0].copy(), g0[:, 1].copy()
         self.gx1, self.gy1 = g1[:, 0].copy(), g1[:, 1].copy()
         self.g11 = self.gx1 * self.gx1 + self.gy1 * self.gy1
         self.g01 = self.gx0 * self.gx1 + self.gy0 * self.gy1
         self.g00 = self.gx0 * self.gx0 + self.gy0 * self.gy0
-        self.row_basis = np.ascontiguousarray(row_basis)
+        self.row_basis = np.ascontiguousarray(row_basis, dtype=np.float64)
         self.shape = (len(self.o), len(self.gx0))
 
     def predict(self, params: FloatArray) -> FloatArray:
-        """Column of every mark on every row, (M, R); NaN where the mark does not cross the row."""
-        d, psi = float(params[0]), float(params[1])
-        n0, n1 = math.sin(psi), math.cos(psi)
-        k = self.row_basis @ params[2:]
-        o = self.o
-        one = 1.0 - k * d
-        na = self.gx0 * n0 + self.gy0 * n1
-        nb = self.gx1 * n0 + self.gy1 * n1
-        cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
-        a = k * self.g11 / 2.0
-        b = k * self.g01 - one * nb
-        c0 = k * self.g00 / 2.0 - one * na + cc
-        # the root of a u^2 + b u + c0 continuous with -c0/b at a = 0 (as `_stable_root`)
-        disc = b * b - 4.0 * a * c0
-        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
-        qq = -(b + np.where(b >= 0, 1.0, -1.0) * sq) / 2.0
-        return np.divide(c0, qq, out=np.full(self.shape, np.nan), where=np.abs(qq) > 1e-12)
+        """Column of every mark on every row, (M, R); NaN where the mark does not cross the row.
+
+        Compiled (`system_pc.kernels.predict_rows`)."""
+        out = np.empty(self.shape)
+        kernels.predict_rows(
+            np.ascontiguousarray(params, dtype=np.float64), self.o, self.gx0, self.gy0, self.gx1, self.gy1,
+            self.g11, self.g01, self.g00, self.row_basis, out,
+        )
+        return out
