@@ -16,6 +16,7 @@ x-common: &common
   environment:
     CAN_INTERFACE: remote
     CAN_CHANNEL: ws://converter-box:54701/
+    CAN_ALLOW_REMOTE: "1"  # the hub is a compose service, reached by its name (network rule opt-in)
     CI: "1"  # rerun analytics off (the image also ships a disabled rerun/analytics.json)
 
 services:

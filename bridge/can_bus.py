@@ -5,7 +5,8 @@ and real CAN"). Precedence, resolved in one place (:meth:`CanBusConfig.resolve`)
 
     defaults  <  TOML file ``[can]`` table  <  environment  <  command line
 
-Environment: ``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE`` (empty = unset). When a layer
+Environment: ``CAN_INTERFACE``, ``CAN_CHANNEL``, ``CAN_BITRATE``, ``CAN_ALLOW_REMOTE``
+(empty = unset). When a layer
 sets the interface but no layer at or above it sets the channel, the channel is that
 interface's default (``remote``: ``ws://127.0.0.1:54701/``, ``virtual``: ``rlsteer``,
 ``socketcan``: ``can0``), so ``CAN_INTERFACE=socketcan`` alone opens ``can0``.
@@ -14,7 +15,10 @@ Interfaces:
 
 * ``remote`` (default): a python-can-remote client of the converter box hub. The default
   port 54701 is python-can-remote's own default (``can_remote.DEFAULT_PORT``); start the hub
-  with ``converter-box --port 54701``. ``bitrate`` is passed on to the hub's bus.
+  with ``converter-box --port 54701``. ``bitrate`` is passed on to the hub's bus. The hub's
+  host must be a loopback address unless ``allow_remote`` is set (``--can-allow-remote``,
+  ``CAN_ALLOW_REMOTE=1`` or ``allow_remote = true``: a compose network or two hosts), the
+  same network rule as the zenoh endpoints and ``converter-box --host``.
 * ``virtual``: python-can's in-process bus; every bus on the same channel name in the same
   process sees the others' frames. For unit tests and single-process runs.
 * ``socketcan``: a Linux SocketCAN device (``can0``, ``vcan0``). The bitrate of a SocketCAN
@@ -47,6 +51,7 @@ from urllib.parse import urlsplit
 
 import can
 
+from bridge.addresses import check_host
 from bridge.config_fields import shown
 from bridge.errors import CanBusError, LinkConfigError
 
@@ -64,6 +69,7 @@ FORBIDDEN_INTERFACES: Final = frozenset({"udp_multicast"})
 ENV_INTERFACE: Final = "CAN_INTERFACE"
 ENV_CHANNEL: Final = "CAN_CHANNEL"
 ENV_BITRATE: Final = "CAN_BITRATE"
+ENV_ALLOW_REMOTE: Final = "CAN_ALLOW_REMOTE"
 TOML_TABLE: Final = "can"
 CONNECT_TIMEOUT_S: Final = 5.0
 """How long opening a ``remote`` bus may wait for the hub's TCP and HTTP answer."""
@@ -95,16 +101,20 @@ class CanBusConfig:
 
     ``interface``: a python-can interface name (``remote``, ``virtual``, ``socketcan``, ...);
     ``channel``: its channel (hub URL, virtual channel name, device name);
-    ``bitrate``: nominal bit rate [bit/s], 10 kbit/s .. 1 Mbit/s (classic CAN).
+    ``bitrate``: nominal bit rate [bit/s], 10 kbit/s .. 1 Mbit/s (classic CAN);
+    ``allow_remote``: a ``remote`` hub URL may name a non-loopback host or a host name.
     """
 
     interface: str = DEFAULT_INTERFACE
     channel: str = DEFAULT_CHANNEL
     bitrate: int = DEFAULT_BITRATE
+    allow_remote: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.allow_remote, bool):
+            raise LinkConfigError(f"can.allow_remote: must be true or false, got {self.allow_remote!r}")
         _check_interface(self.interface)
-        _check_channel(self.interface, self.channel)
+        _check_channel(self.interface, self.channel, self.allow_remote)
         _check_bitrate(self.bitrate)
 
     # ------------------------------------------------------------------ derived
@@ -148,12 +158,14 @@ class CanBusConfig:
         interface: str | None = None,
         channel: str | None = None,
         bitrate: int | None = None,
+        allow_remote: bool | None = None,
         layers: list[tuple[str, Mapping[str, Any]]] | None = None,
     ) -> CanBusConfig:
         """The one place of precedence: defaults < TOML < environment < CLI values.
 
         ``env`` defaults to ``os.environ``; pass ``{}`` to ignore the environment.
-        ``interface``/``channel``/``bitrate`` are the command-line values (None = not given).
+        ``interface``/``channel``/``bitrate``/``allow_remote`` are the command-line values
+        (None = not given).
         ``layers`` (used by :meth:`from_mapping`) replaces the TOML layer.
         A bad value is a `LinkConfigError` naming the layer it came from (the file,
         ``environment``, ``command line``), the field and the problem.
@@ -164,7 +176,7 @@ class CanBusConfig:
         if toml_path is not None:
             stack.append((str(toml_path), _read_toml_table(toml_path)))
         stack.append(("environment", _env_layer(os.environ if env is None else env)))
-        cli = {"interface": interface, "channel": channel, "bitrate": bitrate}
+        cli = {"interface": interface, "channel": channel, "bitrate": bitrate, "allow_remote": allow_remote}
         stack.append(("command line", {k: v for k, v in cli.items() if v is not None}))
 
         known = {f.name for f in fields(cls)}
@@ -185,6 +197,9 @@ class CanBusConfig:
             if "bitrate" in merged:
                 merged["bitrate"] = _parse_bitrate(merged["bitrate"])
                 _check_bitrate(merged["bitrate"])
+        with _blamed_on(origin.get("allow_remote")):
+            if "allow_remote" in merged:
+                merged["allow_remote"] = _parse_flag(merged["allow_remote"], "can.allow_remote")
         chosen = merged.get("interface", DEFAULT_INTERFACE)
         with _blamed_on(origin.get("interface")):
             _check_interface(chosen)
@@ -194,7 +209,7 @@ class CanBusConfig:
                 if default_channel is None:
                     raise LinkConfigError(f"can.channel: interface {chosen!r} needs a channel")
                 merged["channel"] = default_channel
-            _check_channel(chosen, merged["channel"])
+            _check_channel(chosen, merged["channel"], merged.get("allow_remote", False))
         return cls(**merged)
 
 
@@ -222,11 +237,11 @@ def _check_interface(interface: object) -> None:
         raise LinkConfigError(f"can.interface: unknown interface {interface!r}; one of {valid}")
 
 
-def _check_channel(interface: str, channel: object) -> None:
+def _check_channel(interface: str, channel: object, allow_remote: bool) -> None:
     if not isinstance(channel, str) or not channel:
         raise LinkConfigError(f"can.channel: must be a non-empty string, got {channel!r}")
     if interface == "remote":
-        _check_hub_url(channel)
+        _check_hub_url(channel, allow_remote)
     elif interface == "socketcan" and not _IFNAME.match(channel):
         raise LinkConfigError(
             f"can.channel: {channel!r} is not a network interface name (like can0, vcan0)"
@@ -240,7 +255,7 @@ def _check_bitrate(bitrate: object) -> None:
         raise LinkConfigError(f"can.bitrate: {bitrate} bit/s outside {_MIN_BITRATE}..{_MAX_BITRATE}")
 
 
-def _check_hub_url(url: str) -> None:
+def _check_hub_url(url: str, allow_remote: bool) -> None:
     try:
         parts = urlsplit(url)
     except ValueError as exc:  # e.g. "Invalid IPv6 URL" for an unclosed [
@@ -253,6 +268,20 @@ def _check_hub_url(url: str) -> None:
         raise LinkConfigError(
             f"can.channel: {url!r} is not a hub URL like ws://127.0.0.1:{DEFAULT_HUB_PORT}/"
         )
+    check_host(parts.hostname, allow_remote=allow_remote, what="can.channel (hub URL)")
+
+
+def _parse_flag(value: Any, what: str) -> bool:
+    """A yes/no setting: a TOML boolean, or from the environment 1/0, true/false, yes/no."""
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, str):
+        word = value.strip().lower()
+        if word in ("1", "true", "yes", "on"):
+            return True
+        if word in ("0", "false", "no", "off"):
+            return False
+    raise LinkConfigError(f"{what}: must be true or false (1/0), got {value!r}")
 
 
 def _parse_bitrate(value: Any) -> int:
@@ -270,7 +299,9 @@ def _parse_bitrate(value: Any) -> int:
 
 def _env_layer(env: Mapping[str, str]) -> dict[str, Any]:
     layer: dict[str, Any] = {}
-    for key, name in (("interface", ENV_INTERFACE), ("channel", ENV_CHANNEL), ("bitrate", ENV_BITRATE)):
+    for key, name in (
+        ("interface", ENV_INTERFACE), ("channel", ENV_CHANNEL), ("bitrate", ENV_BITRATE), ("allow_remote", ENV_ALLOW_REMOTE),
+    ):
         value = env.get(name, "").strip()
         if value:
             layer[key] = value
@@ -316,6 +347,12 @@ def add_can_arguments(parser: argparse.ArgumentParser) -> None:
         type=int,
         help=f"bit rate [bit/s], default {DEFAULT_BITRATE} (env {ENV_BITRATE})",
     )
+    group.add_argument(
+        "--can-allow-remote",
+        action="store_true",
+        default=None,
+        help=f"allow a hub URL with a non-loopback host or a host name (two hosts, compose; env {ENV_ALLOW_REMOTE}=1)",
+    )
 
 
 def config_from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) -> CanBusConfig:
@@ -326,6 +363,7 @@ def config_from_args(args: argparse.Namespace, env: Mapping[str, str] | None = N
         interface=getattr(args, "can_interface", None),
         channel=getattr(args, "can_channel", None),
         bitrate=getattr(args, "can_bitrate", None),
+        allow_remote=getattr(args, "can_allow_remote", None),
     )
 
 

@@ -122,6 +122,34 @@ def test_cli_flags_through_argparse(tmp_path: Path) -> None:
     assert config_from_args(args, env={"CAN_CHANNEL": "ws://127.0.0.1:7000/"}) == CanBusConfig("socketcan", "vcan0")
 
 
+@pytest.mark.parametrize("url", ["ws://converter-box:54701/", "ws://localhost:54701/", "ws://10.1.2.3:54701/", "ws://[2001:db8::1]:54701/"])
+def test_a_hub_off_loopback_needs_the_opt_in(url: str, tmp_path: Path) -> None:
+    """The network rule, as for zenoh: a host name or non-loopback hub only with allow_remote."""
+    with pytest.raises(LinkConfigError, match=r"can\.channel \(hub URL\).*(loopback|allow_remote)"):
+        CanBusConfig.resolve(env={"CAN_CHANNEL": url})
+    # each layer can give the opt-in: the environment, a TOML file, the command line
+    assert CanBusConfig.resolve(env={"CAN_CHANNEL": url, "CAN_ALLOW_REMOTE": "1"}).allow_remote
+    toml = write_toml(tmp_path, f'[can]\nchannel = "{url}"\nallow_remote = true\n')
+    assert CanBusConfig.resolve(toml_path=toml, env={}).channel == url
+    parser = argparse.ArgumentParser()
+    add_can_arguments(parser)
+    args = parser.parse_args(["--can-channel", url, "--can-allow-remote"])
+    assert config_from_args(args, env={}) == CanBusConfig("remote", url, allow_remote=True)
+
+
+def test_a_wildcard_hub_is_refused_even_with_the_opt_in() -> None:
+    for url in ("ws://0.0.0.0:54701/", "ws://[::]:54701/"):
+        with pytest.raises(LinkConfigError, match="wildcard"):
+            CanBusConfig.resolve(env={"CAN_CHANNEL": url, "CAN_ALLOW_REMOTE": "yes"})
+
+
+def test_a_malformed_opt_in_names_its_layer() -> None:
+    with pytest.raises(LinkConfigError, match=r"^environment: can\.allow_remote: must be true or false"):
+        CanBusConfig.resolve(env={"CAN_ALLOW_REMOTE": "maybe"})
+    with pytest.raises(LinkConfigError, match=r"can\.allow_remote: must be true or false"):
+        CanBusConfig.from_mapping({"allow_remote": 1})
+
+
 def test_from_mapping_ignores_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "socketcan")
     assert CanBusConfig.from_mapping({"channel": "ws://127.0.0.1:1234/"}).interface == "remote"
