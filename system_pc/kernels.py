@@ -209,7 +209,7 @@ def window_search(  # pragma: no cover - compiled
 
 
 _FIT_SINGLE = (
-    "void(float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[::1],"
+    "void(float64[::1], float64[::1], float64[::1], float64[::1], boolean[::1], float64[:, ::1], float64[::1],"
     " float64[::1], float64[:, ::1], float64[::1], int64, float64, float64, float64[::1], float64[::1])"
 )
 
@@ -220,6 +220,7 @@ def fit_single(  # pragma: no cover - compiled
     y: np.ndarray,
     offset: np.ndarray,
     sigma_m: np.ndarray,
+    active: np.ndarray,
     basis: np.ndarray,
     init: np.ndarray,
     mu: np.ndarray,
@@ -231,10 +232,11 @@ def fit_single(  # pragma: no cover - compiled
     p_out: np.ndarray,
     f_out: np.ndarray,
 ) -> None:
-    """The robust Gauss-Newton road fit of `system_pc.lane_model.fit_single`, one hypothesis.
+    """The robust Gauss-Newton road fit of `system_pc.lane_model.fit_lane`, one hypothesis.
 
     Points (n,): ground position ``x``/``y`` [m], the ``offset`` of the mark each belongs to,
-    its lateral uncertainty ``sigma_m``, the curvature basis at its distance ``basis`` (n, K).
+    its lateral uncertainty ``sigma_m``, whether it takes part (``active``; the others only get
+    their residual), the curvature basis at its distance ``basis`` (n, K).
     Parameters (P = K + 2): start ``init``, Gaussian prior (``mu``, precision ``lam`` (P, P)),
     box limits ``lim``. Huber weights for the first half of the ``iterations``, Tukey's
     biweight after; the normal equations (with the prior and a 1e-6 damping) are solved by
@@ -271,7 +273,7 @@ def fit_single(  # pragma: no cover - compiled
             jk = q + d * lat + d * d / 2.0  # df / d kappa_eff
             fi = k * jk - lat - d + oi
             f_out[i] = fi
-            if last:
+            if last or not active[i]:
                 continue
             inv_s = 1.0 / sigma_m[i]
             zz = abs(fi) * inv_s

@@ -233,25 +233,6 @@ def mark_distance(
     return _distance(k, params[..., 0], params[..., 1], x, y, offset)
 
 
-def _jacobian(
-    params: FloatArray, x: FloatArray, y: FloatArray, offset: FloatArray, basis: FloatArray
-) -> tuple[FloatArray, FloatArray]:
-    """(f, J) for params (H, P) and points (H or 1, N): J[..., :] = df/d(d, psi, kappa_j)."""
-    d, psi = params[:, 0, None], params[:, 1, None]
-    k = np.einsum("hnk,hk->hn", np.broadcast_to(basis, (params.shape[0],) + basis.shape[1:]), params[:, 2:])
-    sp, cp = np.sin(psi), np.cos(psi)
-    lat = x * sp + y * cp
-    along = x * cp - y * sp
-    r2 = x * x + y * y
-    f = k * r2 / 2.0 - (1.0 - k * d) * lat - d + k * d * d / 2.0 + offset - k * offset * offset / 2.0
-    jd = k * lat - 1.0 + k * d
-    jpsi = -(1.0 - k * d) * along
-    jk = r2 / 2.0 + d * lat + d * d / 2.0 - offset * offset / 2.0
-    jd, jpsi, jk = np.broadcast_arrays(jd, jpsi, jk)
-    J = np.concatenate([jd[..., None], jpsi[..., None], jk[..., None] * basis], axis=-1)
-    return f, J
-
-
 PARAM_LIMITS_DPSI = np.array([8.0, 0.8])
 CURVATURE_LIMIT_1PM = 0.1
 """|d| [m], |psi| [rad] and |kappa| [1/m] a fit may take (beyond them the model is not credible)."""
@@ -282,33 +263,35 @@ def fit_lane(
     outliers completely — a far scan row has such leverage on the curvature that even a bounded
     pull bends the fit.
 
-    Returns (params, distance f of every point, normalised residual f / sigma).
+    Returns (params, distance f of every point, normalised residual f / sigma). Each hypothesis
+    is one call of the compiled fit (`system_pc.kernels.fit_single`).
     """
     single = np.ndim(init) == 1
-    p = np.atleast_2d(np.asarray(init, dtype=np.float64)).copy()
-    X = np.atleast_2d(x)
-    Y = np.atleast_2d(y)
-    Off = np.atleast_2d(offset)
-    S = np.atleast_2d(sigma_m)
-    bs = profile.basis(X) if basis is None else np.asarray(basis).reshape(X.shape + (profile.n_knots,))
-    act = np.ones(np.broadcast_shapes(X.shape, Off.shape), dtype=bool) if active is None else np.atleast_2d(active)
-    w0 = np.where(act, 1.0 / (S * S), 0.0)
+    p0 = np.atleast_2d(np.asarray(init, dtype=np.float64))
+    X = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    Y = np.atleast_2d(np.asarray(y, dtype=np.float64))
+    Off = np.atleast_2d(np.asarray(offset, dtype=np.float64))
+    S = np.atleast_2d(np.asarray(sigma_m, dtype=np.float64))
+    H, N = np.broadcast_shapes(p0.shape[:1] + (1,), X.shape, Y.shape, Off.shape, S.shape)
+    bs = profile.basis(X) if basis is None else np.asarray(basis, dtype=np.float64).reshape(X.shape + (profile.n_knots,))
+    act = np.ones((1, N), dtype=bool) if active is None else np.atleast_2d(np.asarray(active, dtype=bool))
+    H = max(H, act.shape[0])
     mu, lam = prior
-    damp = lam + np.eye(profile.n_params) * 1e-6
-    lim = np.concatenate([PARAM_LIMITS_DPSI, np.full(profile.n_knots, CURVATURE_LIMIT_1PM)])
-    for it in range(iterations):
-        f, J = _jacobian(p, X, Y, Off, bs)
-        z = np.abs(f) / S
-        if 2 * it < iterations:
-            rw = np.where(z <= huber, 1.0, huber / np.maximum(z, 1e-12))
-        else:
-            rw = np.square(np.maximum(1.0 - np.square(z / tukey), 0.0))
-        w = np.broadcast_to(w0, f.shape) * rw
-        A = np.einsum("hn,hni,hnj->hij", w, J, J) + damp
-        b = np.einsum("hn,hni,hn->hi", w, J, f) + (p - mu) @ lam
-        step = np.linalg.solve(A, -b[..., None])[..., 0]
-        p = np.clip(p + step, -lim, lim)
-    f = mark_distance(p[:, None, :], X, Y, Off, profile, bs)
+    lim = _limits(profile.n_params)
+    p = np.empty((H, profile.n_params))
+    f = np.empty((H, N))
+
+    def row(a: np.ndarray, h: int) -> np.ndarray:
+        """Row h of a (H or 1, N, ...) array, broadcast to N points, as the kernel takes it."""
+        r = a[h if a.shape[0] > 1 else 0]
+        return _kernel_array(np.broadcast_to(r, (N,) + r.shape[1:]), a.dtype)
+
+    for h in range(H):
+        kernels.fit_single(
+            row(X, h), row(Y, h), row(Off, h), row(S, h), row(act, h), row(bs, h),
+            _kernel_array(p0[h if p0.shape[0] > 1 else 0]),
+            _kernel_array(mu), _kernel_array(lam), lim, int(iterations), float(huber), float(tukey), p[h], f[h],
+        )
     z = f / S
     if single:
         return p[0], f[0], z[0]
@@ -479,6 +462,11 @@ def hough_hypotheses(
 # Lean single-hypothesis versions for the tracking path (compiled: tens of microseconds a frame)
 
 
+def _kernel_array(a: Any, dtype: Any = np.float64) -> np.ndarray:
+    """``a`` as the compiled kernels take it: C-contiguous, writeable (a copy only if needed)."""
+    return np.require(a, dtype=dtype, requirements=("C", "W"))
+
+
 _LIMITS: dict[int, FloatArray] = {}
 
 
@@ -509,12 +497,10 @@ def fit_single(
     p = np.empty(len(init))
     f = np.empty(len(x))
     mu, lam = prior
-    c64 = np.ascontiguousarray
+    k = _kernel_array
     kernels.fit_single(
-        c64(x, dtype=np.float64), c64(y, dtype=np.float64), c64(offset, dtype=np.float64),
-        c64(sigma_m, dtype=np.float64), c64(basis, dtype=np.float64), c64(init, dtype=np.float64),
-        c64(mu, dtype=np.float64), c64(lam, dtype=np.float64), _limits(len(p)), int(iterations),
-        float(huber), float(tukey), p, f,
+        k(x), k(y), k(offset), k(sigma_m), np.ones(len(x), dtype=bool), k(basis), k(init), k(mu), k(lam),
+        _limits(len(p)), int(iterations), float(huber), float(tukey), p, f,
     )
     return p, f
 
@@ -550,7 +536,7 @@ class RowPredictor:
         Compiled (`system_pc.kernels.predict_rows`)."""
         out = np.empty(self.shape)
         kernels.predict_rows(
-            np.ascontiguousarray(params, dtype=np.float64), self.o, self.gx0, self.gy0, self.gx1, self.gy1,
+            _kernel_array(params), self.o, self.gx0, self.gy0, self.gx1, self.gy1,
             self.g11, self.g01, self.g00, self.row_basis, out,
         )
         return out

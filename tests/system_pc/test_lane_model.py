@@ -147,3 +147,22 @@ def test_config_errors() -> None:
     with pytest.raises(PerceptionConfigError):
         CurvatureProfile(n_knots=0)
     assert LaneGeometry().spacing_m == pytest.approx(2.925)
+
+
+def test_fit_lane_takes_read_only_broadcast_inputs_and_inactive_garbage() -> None:
+    """As the full search passes them: broadcast (read-only) sigmas, one set of points for several
+    hypotheses, and inactive points whose coordinates are garbage (a residual, no weight)."""
+    x = np.linspace(5.0, 20.0, 24)
+    y = np.full(24, 0.3)
+    sig = np.broadcast_to(np.float64(0.03), (24,))
+    assert not sig.flags.writeable
+    prior = PROFILE.prior(0.0, 0.05, 0.036, 0.01)
+    act = np.ones((2, 24), dtype=bool)
+    act[1, ::3] = False
+    xs = np.broadcast_to(x, (2, 24)).copy()
+    xs[1, ::3] = 1e6  # garbage where inactive
+    p, f, z = fit_lane(xs, y, np.zeros((2, 24)), sig, np.zeros((2, PROFILE.n_params)), prior, active=act)
+    assert p.shape == (2, PROFILE.n_params)
+    np.testing.assert_allclose(p[:, 0], -0.3, atol=1e-6)  # both fits put the mark 0.3 m to the left
+    np.testing.assert_allclose(p[0], p[1], atol=1e-6)
+    assert np.all(np.isfinite(f[1, 1::3])) and np.allclose(z, f / 0.03)
