@@ -11,5 +11,8 @@ COPY simulator_pc simulator_pc
 COPY bridge bridge
 COPY system_pc system_pc
 RUN pip install --no-cache-dir . && mkdir -p xdg/rerun \
-    && printf '{"analytics_enabled": false, "analytics_id": "rlsteer-analytics-disabled", "metadata": {}}\n' > xdg/rerun/analytics.json
+    && printf '{"analytics_enabled": false, "analytics_id": "rlsteer-analytics-disabled", "metadata": {}}\n' > xdg/rerun/analytics.json \
+    && cd / && python -c "import system_pc.kernels"
+# the last step compiles perception's numba kernels into the installed package's cache once, so a
+# container's System-PC starts without compiling them
 VOLUME ["/data"]

@@ -56,10 +56,17 @@ left the greedy policy 0.74 m off the centre; this shape held 0.04 m."""
 class LearnerConfig:
     """Everything one learning System-PC needs. Loaded with `from_mapping` (TOML tables)."""
 
-    agent: AgentConfig = field(default_factory=lambda: AgentConfig(alpha=0.3, gamma=0.95, epsilon=0.1, k_share=5))
+    agent: AgentConfig = field(
+        default_factory=lambda: AgentConfig(
+            alpha=0.3, gamma=0.95, epsilon=0.1, k_share=5, epsilon_final=0.02, epsilon_decay_actions=8000
+        )
+    )
     """Defaults chosen by measurement (notes in the README): gamma 0.95 looks ~20 frames (0.8 s)
     ahead, enough to see where a heading leads; kNN value sharing over 5 neighbours spreads
-    what one situation learns to the adjacent ones."""
+    what one situation learns to the adjacent ones; exploration falls from 0.1 to 0.02 over the
+    first 8,000 actions, so that what SARSA learns late is the value of driving nearly greedily
+    (in-process, 10,000 actions, seeds 1-12: the greedy policy kept the road in all 12, against
+    12 of 13 with a constant 0.1; through the loop seed 8 went from 29 departures to 0)."""
     perception: PerceptionConfig = field(default_factory=lambda: PerceptionConfig(acsd=DEFAULT_ACSD))
     reward: LateralRewardConfig = DEFAULT_REWARD
     smoothness: SmoothnessConfig = field(default_factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250))
