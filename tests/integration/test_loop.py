@@ -83,11 +83,10 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     assert {"STEERING_CMD", "VEHICLE_STATE"} <= names
 
     # the learned knowledge base drives greedily through the same processes (epsilon 0, no
-    # learning, fixed start). How well it drives after this CI-sized budget varies from run to
-    # run (the two-process loop is not bit-reproducible): measured through the real loop, most
-    # runs keep the road (seeds 1-7 and 9), but not all (seed 8 left it 29 times in 1,000
-    # frames). The driving quality itself is held exactly by the seeded in-process test in
-    # tests/system_pc/test_learner.py; here the evaluation must run on what was learned.
+    # learning, fixed start) and keeps the road. The two-process loop is not bit-reproducible,
+    # so this is a measured property, not an exact one: with the default decaying exploration,
+    # 10,000 actions kept the road in every measured run (seeds 1-6, 8, 9 through the loop;
+    # seeds 1-12 in-process), where a constant epsilon had left it 29 times in seed 8.
     evaluation = run_loop(
         LoopConfig(
             actions=1000, run_dir=tmp_path / "eval", knowledge=run / "knowledge.db", rerun=False, seed=7,
@@ -100,6 +99,10 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     assert esys["situations"] == system["situations"]  # and met no situation it did not know
     esim = evaluation["processes"]["simulator-pc"]
     assert esim["frames"] >= 1000 and esim["eps_rejected_total"] == 0
+    assert esim["offroad_events"] == 0 and esim["episodes"] == 1, {
+        k: esim.get(k) for k in ("offroad_events", "episodes", "mean_abs_lateral_offset_m", "laps")
+    }
+    assert esim["mean_abs_lateral_offset_m"] < 1.0
 
 
 def _fault_after(sim: ManagedProcess, t0: float, can_log: Path) -> str:
