@@ -47,6 +47,13 @@ def _stripe(cs: np.ndarray, r: int, x: int, sw: int, fl: int, gp: int) -> float:
     return min(c_left, c_right)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _edge(cs: np.ndarray, r: int, c: int, k: int, W: int, sign: float) -> tuple[int, float]:  # pragma: no cover
+    """The box derivative of row r at column c clamped to [k, W - k]: (column, response x sign)."""
+    pos = min(max(c, k), W - k)
+    return pos, (cs[r, pos + k] - 2.0 * cs[r, pos] + cs[r, pos - k]) / k * sign
+
+
 _WINDOW_SEARCH = (
     "UniTuple(int64, 2)(float64[:, ::1], float64[:, ::1], boolean[:, ::1], float64[:, ::1], float64[:, ::1],"
     " int64[::1], int64[::1], int64[::1], int64[::1], int64[::1], float64[::1], float64[::1],"
@@ -175,25 +182,20 @@ def window_search(  # pragma: no cover - compiled
                 step = -1 if side == 0 else 1
                 best_d, best_l = -np.inf, 0
                 for ll in range(reach[r] + 1):
-                    pos = min(max(c_int + step * ll, k), W - k)
-                    d = (cs[r, pos + k] - 2.0 * cs[r, pos] + cs[r, pos - k]) / k * sign
+                    d = _edge(cs, r, c_int + step * ll, k, W, sign)[1]
                     if d > best_d:
                         best_d, best_l = d, ll
                 # sub-pixel vertex through the neighbours of the maximum; a neighbour past the
                 # end of the reach counts as 0, one past the widest reach repeats the maximum
                 b_ = best_d
-                p = min(max(c_int + step * max(best_l - 1, 0), k), W - k)
-                a_ = (cs[r, p + k] - 2.0 * cs[r, p] + cs[r, p - k]) / k * sign
+                a_ = _edge(cs, r, c_int + step * max(best_l - 1, 0), k, W, sign)[1]
                 nb = min(best_l + 1, reach_max)
-                c_ = 0.0
-                if nb <= reach[r]:
-                    p = min(max(c_int + step * nb, k), W - k)
-                    c_ = (cs[r, p + k] - 2.0 * cs[r, p] + cs[r, p - k]) / k * sign
+                c_ = _edge(cs, r, c_int + step * nb, k, W, sign)[1] if nb <= reach[r] else 0.0
                 den2 = a_ - 2.0 * b_ + c_
                 off = 0.5 * (a_ - c_) / den2 if abs(den2) > 1e-9 else 0.0
                 off = min(max(off, -0.5), 0.5)
-                pos_best = min(max(c_int + step * best_l, k), W - k)
-                e = np.float64(pos_best) + (-1.0 if side == 0 else 1.0) * off
+                pos_best = _edge(cs, r, c_int + step * best_l, k, W, sign)[0]
+                e = np.float64(pos_best) - sign * off
                 if side == 0:
                     e1, m1 = e, best_d
                 else:
