@@ -378,3 +378,35 @@ def predict_rows(  # pragma: no cover - compiled
                 continue
             qq = -(b + (1.0 if b >= 0 else -1.0) * np.sqrt(disc)) / 2.0
             out[m, r] = c0 / qq if abs(qq) > 1e-12 else np.nan
+
+
+@njit(
+    "void(float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], boolean[:, ::1], float64[:, :, ::1],"
+    " float64[:, ::1], float64[::1], float64[:, ::1], float64[::1], int64, float64, float64,"
+    " float64[:, ::1], float64[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def fit_batch(  # pragma: no cover - compiled
+    x: np.ndarray,
+    y: np.ndarray,
+    offset: np.ndarray,
+    sigma_m: np.ndarray,
+    active: np.ndarray,
+    basis: np.ndarray,
+    init: np.ndarray,
+    mu: np.ndarray,
+    lam: np.ndarray,
+    lim: np.ndarray,
+    iterations: int,
+    huber: float,
+    tukey: float,
+    p_out: np.ndarray,
+    f_out: np.ndarray,
+) -> None:
+    """`fit_single` for H hypotheses at once: every array has the hypotheses first, (H, N[, K])."""
+    for h in range(init.shape[0]):
+        fit_single(
+            x[h], y[h], offset[h], sigma_m[h], active[h], basis[h], init[h], mu, lam, lim, iterations, huber, tukey,
+            p_out[h], f_out[h],
+        )

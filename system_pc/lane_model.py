@@ -281,17 +281,15 @@ def fit_lane(
     p = np.empty((H, profile.n_params))
     f = np.empty((H, N))
 
-    def row(a: np.ndarray, h: int) -> np.ndarray:
-        """Row h of a (H or 1, N, ...) array, broadcast to N points, as the kernel takes it."""
-        r = a[h if a.shape[0] > 1 else 0]
-        return _kernel_array(np.broadcast_to(r, (N,) + r.shape[1:]), a.dtype)
+    def batch(a: np.ndarray, *tail: int) -> np.ndarray:
+        """``a`` broadcast to (H, N, ...) as the kernel takes it (one copy where broadcast)."""
+        return _kernel_array(np.broadcast_to(a, (H, N, *tail)), a.dtype)
 
-    for h in range(H):
-        kernels.fit_single(
-            row(X, h), row(Y, h), row(Off, h), row(S, h), row(act, h), row(bs, h),
-            _kernel_array(p0[h if p0.shape[0] > 1 else 0]),
-            _kernel_array(mu), _kernel_array(lam), lim, int(iterations), float(huber), float(tukey), p[h], f[h],
-        )
+    kernels.fit_batch(
+        batch(X), batch(Y), batch(Off), batch(S), batch(act), batch(bs, profile.n_knots),
+        _kernel_array(np.broadcast_to(p0, (H, profile.n_params))), _kernel_array(mu), _kernel_array(lam), lim,
+        int(iterations), float(huber), float(tukey), p, f,
+    )
     z = f / S
     if single:
         return p[0], f[0], z[0]
