@@ -410,3 +410,51 @@ def fit_batch(  # pragma: no cover - compiled
             x[h], y[h], offset[h], sigma_m[h], active[h], basis[h], init[h], mu, lam, lim, iterations, huber, tukey,
             p_out[h], f_out[h],
         )
+
+
+@njit(
+    "void(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64, float64,"
+    " float64[:, :, ::1])",
+    cache=True,
+    nogil=True,
+)
+def hough_votes(  # pragma: no cover - compiled
+    x: np.ndarray,
+    y: np.ndarray,
+    weight: np.ndarray,
+    offsets: np.ndarray,
+    psis: np.ndarray,
+    kappas: np.ndarray,
+    offset_max_m: float,
+    offset_cell_m: float,
+    acc: np.ndarray,
+) -> None:
+    """The votes of `system_pc.lane_model.hough_hypotheses`, added into ``acc`` (K, P, D).
+
+    Every point (x, y) [m] votes with its ``weight``, for every curvature ``kappas[k]``, heading
+    ``psis[p]`` and mark offset, for the offset cell of the d that puts it on that mark: the
+    root of ``kappa/2 d^2 + (kappa L - 1) d + (kappa r^2/2 - L + o - kappa o^2/2)`` continuous
+    with the straight road's, L = x sin psi + y cos psi (as `lane_model.solve_offset`); no vote
+    where there is none or it falls outside the D cells from -``offset_max_m``.
+    """
+    K, P, D = acc.shape
+    for ki in range(K):
+        kappa = kappas[ki]
+        a = kappa / 2.0
+        for pi in range(P):
+            sp, cp = np.sin(psis[pi]), np.cos(psis[pi])
+            for m in range(offsets.shape[0]):
+                o = offsets[m]
+                for n in range(x.shape[0]):
+                    lat = x[n] * sp + y[n] * cp
+                    b = kappa * lat - 1.0
+                    c = kappa * (x[n] * x[n] + y[n] * y[n]) / 2.0 - lat + o - kappa * o * o / 2.0
+                    disc = b * b - 4.0 * a * c
+                    if not disc >= 0.0:
+                        continue
+                    q = -(b + (1.0 if b >= 0 else -1.0) * np.sqrt(disc)) / 2.0
+                    if not abs(q) > 1e-12:
+                        continue
+                    cell = np.rint((c / q + offset_max_m) / offset_cell_m)
+                    if cell >= 0 and cell < D:
+                        acc[ki, pi, np.int64(cell)] += weight[n]

@@ -423,18 +423,13 @@ def hough_hypotheses(
     psis = grid.headings
     ks = grid.curvatures
     P, K, D = len(psis), len(ks), grid.offset_cells
-    kk = ks[:, None, None, None]
-    pp = psis[None, :, None, None]
-    oo = offsets[None, None, :, None]
-    dd = solve_offset(pp, kk, x[None, None, None, :], y[None, None, None, :], oo)
-    cell = np.rint((dd + grid.offset_max_m) / grid.offset_cell_m)
-    ok = np.isfinite(cell) & (cell >= 0) & (cell < D)
-    flat = (np.arange(K)[:, None, None, None] * P + np.arange(P)[None, :, None, None]) * D
-    idx = (flat + np.where(ok, cell, 0)).astype(np.int64)
     # far points vote with less weight: a coarse heading or curvature cell moves them the most
     near = weight * np.minimum(1.0, (10.0 / np.maximum(x, 1.0)) ** 2)
-    wts = np.broadcast_to(near[None, None, None, :], idx.shape)
-    acc = np.bincount(idx[ok], weights=wts[ok], minlength=K * P * D).astype(np.float64).reshape(K, P, D)
+    acc = np.zeros((K, P, D))
+    f64 = _kernel_array
+    kernels.hough_votes(
+        f64(x), f64(y), f64(near), f64(offsets), f64(psis), f64(ks), float(grid.offset_max_m), float(grid.offset_cell_m), acc
+    )
     sm = acc.copy()
     sm[:, :, 1:] += 0.5 * acc[:, :, :-1]
     sm[:, :, :-1] += 0.5 * acc[:, :, 1:]

@@ -117,3 +117,26 @@ def test_the_prior_mode_takes_the_column_the_prior_favours() -> None:
     assert peaks == 2
     assert centre[0, 0] == pytest.approx(108.0, abs=0.25)
     assert centre[0, 1] == pytest.approx(192.0, abs=0.25)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 60))
+def test_hough_votes_match_the_offset_equation(seed: int, n: int) -> None:
+    """Every vote lands in the cell of `lane_model.solve_offset` (numpy), with the point's weight."""
+    from system_pc.lane_model import HoughGrid, solve_offset
+
+    rng = np.random.default_rng(seed)
+    x, y, w = rng.uniform(2.0, 30.0, n), rng.uniform(-6.0, 6.0, n), rng.uniform(0.1, 3.0, n)
+    offsets = np.array([1.6, -0.1, -1.8])
+    grid = HoughGrid()
+    psis, ks, D = grid.headings, grid.curvatures, grid.offset_cells
+    acc = np.zeros((len(ks), len(psis), D))
+    kernels.hough_votes(x, y, w, offsets, psis, ks, grid.offset_max_m, grid.offset_cell_m, acc)
+    d = solve_offset(psis[None, :, None, None], ks[:, None, None, None], x, y, offsets[None, None, :, None])
+    cell = np.rint((d + grid.offset_max_m) / grid.offset_cell_m)
+    ok = np.isfinite(cell) & (cell >= 0) & (cell < D)
+    flat = (np.arange(len(ks))[:, None, None, None] * len(psis) + np.arange(len(psis))[None, :, None, None]) * D
+    idx = (flat + np.where(ok, cell, 0)).astype(np.int64)
+    expected = np.bincount(idx[ok], weights=np.broadcast_to(w, idx.shape)[ok], minlength=acc.size).reshape(acc.shape)
+    np.testing.assert_allclose(acc, expected, rtol=1e-12, atol=1e-12)
+    assert acc.sum() > 0
