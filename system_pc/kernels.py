@@ -15,6 +15,8 @@ the process's link threads (zenoh, CAN) keep running.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -458,3 +460,31 @@ def hough_votes(  # pragma: no cover - compiled
                     cell = np.rint((c / q + offset_max_m) / offset_cell_m)
                     if cell >= 0 and cell < D:
                         acc[ki, pi, np.int64(cell)] += weight[n]
+
+
+@njit("void(float64[::1], float64, float64[:, ::1])", cache=True, nogil=True)
+def curvature_basis(x: np.ndarray, spacing_m: float, out: np.ndarray) -> None:  # pragma: no cover
+    """`system_pc.lane_model.CurvatureProfile.basis` for K >= 2 knots, points x (n,) [m] -> (n, K).
+
+    The weight of knot j's curvature in the effective curvature at distance x: 2/x^2 times the
+    double integral of its hat function (the first a half hat from 0, the last a ramp, then
+    flat), with r3(a) = max(x - a, 0)^3 (libm's pow, as numpy's ``** 3``).
+    """
+    K = out.shape[1]
+    dlt = spacing_m
+    t_last = (K - 1) * dlt
+    for i in range(x.shape[0]):
+        if np.isnan(x[i]):
+            out[i, :] = np.nan
+            continue
+        xx = max(x[i], 1e-3)
+        for j in range(1, K - 1):
+            t = j * dlt
+            out[i, j] = (
+                math.pow(max(xx - (t - dlt), 0.0), 3.0) - 2.0 * math.pow(max(xx - t, 0.0), 3.0)
+                + math.pow(max(xx - (t + dlt), 0.0), 3.0)
+            ) / (6.0 * dlt)
+        out[i, 0] = (dlt * xx**2 / 2.0 - math.pow(xx, 3.0) / 6.0 + math.pow(max(xx - dlt, 0.0), 3.0) / 6.0) / dlt
+        out[i, K - 1] = (math.pow(max(xx - (t_last - dlt), 0.0), 3.0) - math.pow(max(xx - t_last, 0.0), 3.0)) / (6.0 * dlt)
+        for j in range(K):
+            out[i, j] = 2.0 * out[i, j] / (xx * xx)

@@ -151,24 +151,17 @@ class CurvatureProfile:
         return 2 + self.n_knots
 
     def basis(self, x: FloatArray) -> FloatArray:
-        """Weights of the knot curvatures in the effective curvature at distance x: (..., K)."""
+        """Weights of the knot curvatures in the effective curvature at distance x: (..., K).
+
+        2/x^2 times the double integral of each knot's hat function (the first a half hat from
+        0, the last a ramp up then flat); compiled (`system_pc.kernels.curvature_basis`)."""
         K = self.n_knots
-        xx = np.maximum(np.asarray(x, dtype=np.float64), 1e-3)[..., None]
+        xa = np.asarray(x, dtype=np.float64)
         if K == 1:
-            return np.ones(xx.shape)
-        dlt = self.knot_spacing_m
-        t = np.arange(K, dtype=np.float64) * dlt
-
-        def r3(a: Any) -> FloatArray:
-            return np.asarray(np.maximum(xx - a, 0.0) ** 3, dtype=np.float64)
-
-        # int_0^x (x - t) h_j(t) dt for the hats; first: half hat from 0, last: ramp up then flat
-        b = (r3(t - dlt) - 2.0 * r3(t) + r3(t + dlt)) / (6.0 * dlt)
-        b0 = (dlt * xx[..., 0] ** 2 / 2.0 - xx[..., 0] ** 3 / 6.0 + r3(np.array([dlt]))[..., 0] / 6.0) / dlt
-        bl = (r3(np.array([t[-1] - dlt]))[..., 0] - r3(np.array([t[-1]]))[..., 0]) / (6.0 * dlt)
-        b[..., 0] = b0
-        b[..., -1] = bl
-        return 2.0 * b / (xx * xx)
+            return np.ones(xa.shape + (1,))
+        out = np.empty((xa.size, K))
+        kernels.curvature_basis(_kernel_array(xa.reshape(-1)), float(self.knot_spacing_m), out)
+        return out.reshape(xa.shape + (K,))
 
     def effective(self, params: FloatArray, x: FloatArray, basis: FloatArray | None = None) -> FloatArray:
         """Effective curvature k_eff(x) for parameter vectors (..., P) and distances x."""
