@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -29,6 +29,21 @@ os.environ["XDG_CONFIG_HOME"] = _XDG
 os.environ.setdefault("CI", "1")
 os.environ.pop("FORCE_RERUN_ANALYTICS", None)
 os.environ.setdefault("RUST_LOG", "error")
+
+
+def _one_line_error(err: str, *needles: str) -> None:
+    """A config error is exactly one stderr line naming what it must name, never a traceback."""
+    assert "Traceback" not in err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+
+
+@pytest.fixture
+def one_line_error() -> Callable[..., None]:
+    """The check of a CLI's configuration error: ``one_line_error(stderr, *needles)``."""
+    return _one_line_error
 
 
 def _children() -> set[int]:

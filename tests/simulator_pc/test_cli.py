@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -32,21 +33,13 @@ def test_render_writes_a_readable_video(tmp_path: Path, capsys: pytest.CaptureFi
     assert n == 40
 
 
-def test_bad_track_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_track_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
     assert main(["render", "--track", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "x.avi")]) == 2
     err = capsys.readouterr().err
     assert "missing.toml" in err and "Traceback" not in err
 
 
 # --------------------------------------------------------------------------- malformed configuration
-
-def _one_line_error(err: str, *needles: str) -> None:
-    """A config error is exactly one stderr line naming what it must name, never a traceback."""
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
 
 
 @pytest.mark.parametrize(
@@ -78,32 +71,31 @@ def _one_line_error(err: str, *needles: str) -> None:
     ],
 )
 def test_run_names_file_field_and_problem_of_a_malformed_config(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, field: str, problem: str
-) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], table: str, field: str, problem: str, one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "sim.toml"
     cfg.write_text(f"[simulator]\n{table}\n", encoding="utf-8")
     assert main(["run", "--config", str(cfg), "--can-interface", "virtual", "--can-channel", "cfg-test"]) == 2
-    _one_line_error(capsys.readouterr().err, f"{cfg}: {field}: {problem}")
+    one_line_error(capsys.readouterr().err, f"{cfg}: {field}: {problem}")
 
 
 @pytest.mark.parametrize("text", ["simulator = 3\n", "[simulator\n", "[simulator]\nwarp = 9\n"])
-def test_run_rejects_a_malformed_simulator_table(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str) -> None:
+def test_run_rejects_a_malformed_simulator_table(tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "sim.toml"
     cfg.write_text(text, encoding="utf-8")
     assert main(["run", "--config", str(cfg)]) == 2
-    _one_line_error(capsys.readouterr().err, str(cfg))
+    one_line_error(capsys.readouterr().err, str(cfg))
 
 
-def test_run_rejects_a_binary_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_run_rejects_a_binary_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "sim.toml"
     cfg.write_bytes(b"\xbd\xff\x00\x01" * 8)
     assert main(["run", "--config", str(cfg)]) == 2
-    _one_line_error(capsys.readouterr().err, str(cfg), "cannot read config")
+    one_line_error(capsys.readouterr().err, str(cfg), "cannot read config")
 
 
-def test_bad_command_line_value_is_named_as_such(capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_command_line_value_is_named_as_such(capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
     assert main(["run", "--fps", "0", "--can-interface", "virtual", "--can-channel", "cfg-test"]) == 2
-    _one_line_error(capsys.readouterr().err, "command line: simulator.fps: must be in [1, 1000], got 0.0")
+    one_line_error(capsys.readouterr().err, "command line: simulator.fps: must be in [1, 1000], got 0.0")
 
 
 def test_well_formed_config_is_read_with_cli_precedence(tmp_path: Path) -> None:
@@ -124,13 +116,12 @@ def test_well_formed_config_is_read_with_cli_precedence(tmp_path: Path) -> None:
 )
 @pytest.mark.parametrize("command", ["render", "run"])
 def test_malformed_track_file_is_one_line_naming_file_and_field(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], body: str, field: str, command: str
-) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], body: str, field: str, command: str, one_line_error: Callable[..., None]) -> None:
     track = tmp_path / "track.toml"
     track.write_text("[track]\nclosed = false\n" + body, encoding="utf-8")
     extra = ["--out", str(tmp_path / "x.avi")] if command == "render" else ["--can-interface", "virtual", "--can-channel", "cfg-test"]
     assert main([command, "--track", str(track), *extra]) == 2
-    _one_line_error(capsys.readouterr().err, f"{track}: field {field}")
+    one_line_error(capsys.readouterr().err, f"{track}: field {field}")
 
 
 @pytest.mark.parametrize(
@@ -140,7 +131,7 @@ def test_malformed_track_file_is_one_line_naming_file_and_field(
         ("system_pc.cli", "learner = 3\n", "learner: expected a table, got 3"),
     ],
 )
-def test_the_real_processes_exit_2_with_one_line(tmp_path: Path, module: str, text: str, needle: str) -> None:
+def test_the_real_processes_exit_2_with_one_line(tmp_path: Path, module: str, text: str, needle: str, one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "bad.toml"
     cfg.write_text(text, encoding="utf-8")
     extra = ["--video", "file:///nonexistent"] if module == "system_pc.cli" else []
@@ -149,4 +140,4 @@ def test_the_real_processes_exit_2_with_one_line(tmp_path: Path, module: str, te
         capture_output=True, text=True, timeout=60, check=False,
     )
     assert proc.returncode == 2, proc.stderr
-    _one_line_error(proc.stderr, f"{cfg}: {needle}")
+    one_line_error(proc.stderr, f"{cfg}: {needle}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -56,13 +57,6 @@ def test_rlsteer_replay_of_a_foreign_file(tmp_path: Path, capsys: pytest.Capture
 _SYSTEM_ARGS = ["--video", "file:///nonexistent", "--can-interface", "virtual", "--can-channel", "cfg-test"]
 
 
-def _one_line_error(err: str, *needles: str) -> None:
-    assert "Traceback" not in err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-
 
 @pytest.mark.parametrize(
     ("text", "message"),
@@ -90,28 +84,27 @@ def _one_line_error(err: str, *needles: str) -> None:
     ],
 )
 def test_system_pc_names_file_field_and_problem_of_a_malformed_config(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str
-) -> None:
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], text: str, message: str, one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "l.toml"
     cfg.write_text(text, encoding="utf-8")
     assert system_main(["run", "--config", str(cfg), *_SYSTEM_ARGS]) == 2
-    _one_line_error(capsys.readouterr().err, f"{cfg}: {message}")
+    one_line_error(capsys.readouterr().err, f"{cfg}: {message}")
 
 
-def test_system_pc_rejects_a_binary_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_system_pc_rejects_a_binary_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "l.toml"
     cfg.write_bytes(b"\xbd\xff\x00\x01" * 8)
     assert system_main(["run", "--config", str(cfg), *_SYSTEM_ARGS]) == 2
-    _one_line_error(capsys.readouterr().err, f"{cfg}: cannot read config")
+    one_line_error(capsys.readouterr().err, f"{cfg}: cannot read config")
 
 
-def test_system_pc_blames_a_bad_flag_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_system_pc_blames_a_bad_flag_on_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
     cfg = tmp_path / "l.toml"
     cfg.write_text("[learner]\nagent = { gamma = 0.9 }\n", encoding="utf-8")
     assert system_main(["run", "--config", str(cfg), "--alpha", "7", *_SYSTEM_ARGS]) == 2
-    _one_line_error(capsys.readouterr().err, "command line:", "alpha")
+    one_line_error(capsys.readouterr().err, "command line:", "alpha")
     assert system_main(["run", "--seed", "-1", *_SYSTEM_ARGS]) == 2
-    _one_line_error(capsys.readouterr().err, "command line: learner.seed: must be >= 0")
+    one_line_error(capsys.readouterr().err, "command line: learner.seed: must be >= 0")
 
 
 def test_the_learner_seed_comes_from_the_command_line_else_the_file_else_zero(tmp_path: Path) -> None:
