@@ -256,8 +256,8 @@ def fit_lane(
     outliers completely — a far scan row has such leverage on the curvature that even a bounded
     pull bends the fit.
 
-    Returns (params, distance f of every point, normalised residual f / sigma). Each hypothesis
-    is one call of the compiled fit (`system_pc.kernels.fit_single`).
+    Returns (params, distance f of every point, normalised residual f / sigma). All hypotheses
+    are fitted in one compiled call (`system_pc.kernels.fit_batch`).
     """
     single = np.ndim(init) == 1
     p0 = np.atleast_2d(np.asarray(init, dtype=np.float64))
