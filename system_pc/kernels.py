@@ -488,3 +488,76 @@ def curvature_basis(x: np.ndarray, spacing_m: float, out: np.ndarray) -> None:  
         out[i, K - 1] = (math.pow(max(xx - (t_last - dlt), 0.0), 3.0) - math.pow(max(xx - t_last, 0.0), 3.0)) / (6.0 * dlt)
         for j in range(K):
             out[i, j] = 2.0 * out[i, j] / (xx * xx)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _column_bin(u: float, bins: int, width_px: int) -> int:  # pragma: no cover - compiled
+    """`MarkStatistics.column_bin` of one column u [px] (0 where u is not finite)."""
+    v = u if np.isfinite(u) else 0.0
+    return min(max(np.int64(v * (bins / width_px)), 0), bins - 1)
+
+
+@njit(
+    "int64(boolean[:, ::1], float64[:, ::1], float64[:, ::1], boolean, float64[:, :, :, ::1], float64[:, :, ::1],"
+    " float64[:, :, ::1], float64[:, ::1], int64, float64)",
+    cache=True,
+    nogil=True,
+)
+def resolve_picks(  # pragma: no cover - compiled
+    valid: np.ndarray,
+    centre: np.ndarray,
+    strength: np.ndarray,
+    vertical_check: bool,
+    vertical: np.ndarray,
+    prior: np.ndarray,
+    n_cond: np.ndarray,
+    n_prior: np.ndarray,
+    width_px: int,
+    min_count: float,
+) -> int:
+    """The guided search's consistency checks on its picks (M, R); clears ``valid`` in place.
+
+    One stripe cannot be two marks: where two marks picked columns less than 1 px apart on a
+    row, the weaker claim loses (mark pairs (0, 1), (1, 2), (0, 2) in turn). Then, with
+    ``vertical_check``, a pick improbable given the same mark's pick on the row below is dropped:
+    the statistical database's P(x_r | x_{r-1}) / P(x_r) < 0.05 where P(x_r | x_{r-1}) has at
+    least ``min_count`` samples, both with +1 Laplace smoothing (``vertical`` (M, R, B, B)
+    counts, ``prior`` (M, R, B), their row totals ``n_cond`` (M, R, B) and ``n_prior`` (M, R)).
+    Pairs are judged on the picks as they were before this check. Returns the picks left.
+    """
+    M, R = valid.shape
+    for ma, mb in ((0, 1), (1, 2), (0, 2)):
+        if mb >= M:
+            continue
+        for r in range(R):
+            if valid[ma, r] and valid[mb, r] and abs(centre[ma, r] - centre[mb, r]) < 1.0:
+                if strength[ma, r] < strength[mb, r]:
+                    valid[ma, r] = False
+                else:
+                    valid[mb, r] = False
+    if vertical_check:
+        B = prior.shape[2]
+        drop = np.zeros((M, R), dtype=np.bool_)
+        for m in range(M):
+            for r in range(1, R):
+                if not (valid[m, r - 1] and valid[m, r]):
+                    continue
+                a = _column_bin(centre[m, r - 1], B, width_px)
+                b = _column_bin(centre[m, r], B, width_px)
+                nc = n_cond[m, r, a]
+                if nc < min_count:
+                    continue
+                p_cond = (vertical[m, r, a, b] + 1.0) / (nc + B)
+                p_prior = (prior[m, r, b] + 1.0) / (n_prior[m, r] + B)
+                if p_cond / p_prior < 0.05:
+                    drop[m, r] = True
+        for m in range(M):
+            for r in range(R):
+                if drop[m, r]:
+                    valid[m, r] = False
+    left = 0
+    for m in range(M):
+        for r in range(R):
+            if valid[m, r]:
+                left += 1
+    return left

@@ -646,26 +646,12 @@ class MarkStatistics:
         """Row totals of the vertical table (M, R, B) and of the prior (M, R).
 
         Only these sums are cached (renewed with the windows); the ratios themselves are formed
-        for the few (mark, row, bin) cells a frame asks about, not for the whole B x B table.
+        for the few (mark, row, bin) cells a frame asks about (`kernels.resolve_picks`), not
+        for the whole B x B table.
         """
         if self._vertical is None:
             self._vertical = (self.vertical.sum(axis=-1), self.prior.sum(axis=-1))
         return self._vertical
-
-    def vertical_ratio(self, mark: IntArray, row: IntArray, below_u: FloatArray, u: FloatArray) -> tuple[FloatArray, BoolArray]:
-        """P(x_r | x_{r-1}) / P(x_r) for picks on consecutive rows, and whether it is trusted.
-
-        Both probabilities with the +1 Laplace smoothing of the tables: the ratio is
-        ``((v + 1) / (n_cond + B)) / ((p + 1) / (n_prior + B))`` for the cell's counts.
-        """
-        n_cond, n_prior = self._vertical_tables()
-        B = self.bins
-        a = self.column_bin(below_u)
-        b = self.column_bin(u)
-        nc = n_cond[mark, row, a]
-        p_cond = (self.vertical[mark, row, a, b] + 1.0) / (nc + B)
-        p_prior = (self.prior[mark, row, b] + 1.0) / (n_prior[mark, row] + B)
-        return p_cond / p_prior, nc >= self.min_count
 
     def prior_probability(self, u: FloatArray) -> FloatArray:
         """P(x_r = bin(u) | mark) for columns u of shape (..., M, R); (..., M, R)."""
@@ -1154,7 +1140,7 @@ class MarkDetector:
         full search only when it is sure.
         """
         g, cfg, stats = self.geometry, self.config, self.statistics
-        R, W = g.n_rows, g.width_px
+        W = g.width_px
         assert self._prev_pred is not None and self._prev_fit is not None
         prev = self._prev_pred
         use = np.isfinite(prev) & (prev >= -4.0) & (prev <= W + 4.0)
@@ -1199,23 +1185,14 @@ class MarkDetector:
         if n_peaks < cfg.min_points:
             self._track_fail = "points"
             return None
-        # one stripe cannot be two marks: the weaker claim loses
+        # one stripe cannot be two marks (the weaker claim loses), and a pick improbable above
+        # the same mark's pick on the row below is dropped (the database's vertical table)
         strength = np.where(valid, sv / thr[None, :], 0.0)
-        near = np.abs(centre[:, None, :] - centre[None, :, :]) < 1.0
-        if np.count_nonzero(near & valid[:, None, :] & valid[None, :, :]) > 3 * R:
-            for ma, mb in ((0, 1), (1, 2), (0, 2)):
-                clash = valid[ma] & valid[mb] & (np.abs(centre[ma] - centre[mb]) < 1.0)
-                lose_a = clash & (strength[ma] < strength[mb])
-                valid[ma] &= ~lose_a
-                valid[mb] &= ~(clash & ~lose_a)
-        if learned:
-            both = valid[:, 1:] & valid[:, :-1]
-            mm, rr = np.nonzero(both)
-            if len(mm):
-                ratio, trusted = stats.vertical_ratio(mm, rr + 1, centre[mm, rr], centre[mm, rr + 1])
-                bad = trusted & (ratio < 0.05)
-                valid[mm[bad], rr[bad] + 1] = False
-        if np.count_nonzero(valid) < cfg.min_points:
+        n_cond, n_prior = stats._vertical_tables()
+        n_left = kernels.resolve_picks(
+            valid, centre, strength, learned, stats.vertical, stats.prior, n_cond, n_prior, W, float(stats.min_count)
+        )
+        if n_left < cfg.min_points:
             self._track_fail = "vertical"
             return None
         # fit from the previous frame's road, on the picks

@@ -140,3 +140,53 @@ def test_hough_votes_match_the_offset_equation(seed: int, n: int) -> None:
     expected = np.bincount(idx[ok], weights=np.broadcast_to(w, idx.shape)[ok], minlength=acc.size).reshape(acc.shape)
     np.testing.assert_allclose(acc, expected, rtol=1e-12, atol=1e-12)
     assert acc.sum() > 0
+
+
+def _tables(M: int, R: int, B: int) -> tuple[np.ndarray, ...]:
+    vertical, prior = np.zeros((M, R, B, B)), np.zeros((M, R, B))
+    return vertical, prior, vertical.sum(axis=-1), prior.sum(axis=-1)
+
+
+def test_one_stripe_cannot_be_two_marks_even_with_few_picks() -> None:
+    """The weaker of two marks within 1 px on a row loses, however many windows have a pick
+    (an earlier gate skipped this unless nearly every window had one)."""
+    M, R = 3, 6
+    valid = np.zeros((M, R), dtype=bool)
+    centre = np.full((M, R), np.nan)
+    strength = np.zeros((M, R))
+    valid[0, 2] = valid[1, 2] = True
+    centre[0, 2], centre[1, 2] = 100.0, 100.4
+    strength[0, 2], strength[1, 2] = 2.0, 5.0
+    valid[1, 4] = valid[2, 4] = True  # 3 px apart: two marks, both kept
+    centre[1, 4], centre[2, 4] = 150.0, 153.0
+    left = kernels.resolve_picks(valid, centre, strength, False, *_tables(M, R, 8), 320, 30.0)
+    assert left == 3
+    assert not valid[0, 2] and valid[1, 2] and valid[1, 4] and valid[2, 4]
+
+
+def test_a_pick_improbable_above_the_row_below_is_dropped_once_the_table_is_trusted() -> None:
+    M, R, B, W = 3, 4, 8, 320  # 40 px a bin
+    vertical, prior, _, _ = _tables(M, R, B)
+    # mark 1, row 2: below in bin 2, the pick above seen in bin 2 every time before, never in bin 6
+    vertical[1, 2, 2, 2] = 100.0
+    prior[1, 2, 2] = 100.0
+    prior[1, 2, 6] = 100.0  # column 6 is common on its own, but not above a pick in bin 2
+    n_cond, n_prior = vertical.sum(axis=-1), prior.sum(axis=-1)
+
+    def picks(above: float) -> np.ndarray:
+        valid = np.zeros((M, R), dtype=bool)
+        centre = np.full((M, R), np.nan)
+        valid[1, 1] = valid[1, 2] = True
+        centre[1, 1], centre[1, 2] = 90.0, above
+        kernels.resolve_picks(valid, centre, np.ones((M, R)), True, vertical, prior, n_cond, n_prior, W, 30.0)
+        return valid
+
+    assert picks(95.0)[1, 2]  # the usual column above: kept
+    assert not picks(250.0)[1, 2]  # bin 6 above bin 2: dropped
+    assert picks(250.0)[1, 1]  # the pick below stays
+    # the same table with too few samples is not trusted: nothing is dropped
+    valid = np.zeros((M, R), dtype=bool)
+    centre = np.full((M, R), np.nan)
+    valid[1, 1] = valid[1, 2] = True
+    centre[1, 1], centre[1, 2] = 90.0, 250.0
+    assert kernels.resolve_picks(valid, centre, np.ones((M, R)), True, vertical, prior, n_cond, n_prior, W, 1000.0) == 2
