@@ -2,15 +2,18 @@
 
 The guided mark search (`system_pc.marks.MarkDetector._track`) visits every (mark, row) window
 of a frame, a few dozen pixels each. As numpy array expressions it took ~150 small array calls
-a frame (~0.5 ms at 320x240); these loops do the same arithmetic, in the same order, in one call
-of a few tens of µs, so the results are the same to the last bit (checked on recorded drives,
-see the tests).
+a frame (~0.5 ms at 320x240); `window_search` does the same arithmetic, in the same order, in
+one call of a few tens of µs (its results were bit-identical on recorded drives). The road fit,
+the row predictor, the Hough votes and the curvature basis follow; their floating-point
+results differ from the numpy forms by rounding only (tests compare them with independent numpy
+forms where one exists). `resolve_picks` also mends the numpy form's clash gate (see there).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
 and an array of another type or layout is a TypeError, not a silent second compilation) and
-cached next to this file (``cache=True``: a later import loads the machine code; where the
-folder is not writable numba compiles in memory at each start, ~2 s). ``nogil=True``: while a frame is searched
-the process's link threads (zenoh, CAN) keep running.
+cached next to this file (``cache=True``: compiling takes 5-10 s on the 2-core development
+machine, a later import loads the machine code in ~1 s; where the folder is not writable numba
+compiles in memory at each start). ``nogil=True``: while a frame is searched the process's
+link threads (zenoh, CAN) keep running.
 """
 
 from __future__ import annotations
@@ -468,7 +471,7 @@ def curvature_basis(x: np.ndarray, spacing_m: float, out: np.ndarray) -> None:  
 
     The weight of knot j's curvature in the effective curvature at distance x: 2/x^2 times the
     double integral of its hat function (the first a half hat from 0, the last a ramp, then
-    flat), with r3(a) = max(x - a, 0)^3 (libm's pow, as numpy's ``** 3``).
+    flat), with r3(a) = max(x - a, 0)^3.
     """
     K = out.shape[1]
     dlt = spacing_m
@@ -518,7 +521,9 @@ def resolve_picks(  # pragma: no cover - compiled
     """The guided search's consistency checks on its picks (M, R); clears ``valid`` in place.
 
     One stripe cannot be two marks: where two marks picked columns less than 1 px apart on a
-    row, the weaker claim loses (mark pairs (0, 1), (1, 2), (0, 2) in turn). Then, with
+    row, the weaker claim loses (mark pairs (0, 1), (1, 2), (0, 2) in turn), every such clash
+    (the numpy form before this resolved them only when nearly every window had a pick: its
+    count of near pairs included each pick with itself). Then, with
     ``vertical_check``, a pick improbable given the same mark's pick on the row below is dropped:
     the statistical database's P(x_r | x_{r-1}) / P(x_r) < 0.05 where P(x_r | x_{r-1}) has at
     least ``min_count`` samples, both with +1 Laplace smoothing (``vertical`` (M, R, B, B)
