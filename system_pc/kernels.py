@@ -465,6 +465,27 @@ def hough_votes(  # pragma: no cover - compiled
                         acc[ki, pi, np.int64(cell)] += weight[n]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _basis_row(xi: float, dlt: float, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """The K >= 2 knot weights at one distance xi [m] into ``out`` (K,) (see `curvature_basis`)."""
+    K = out.shape[0]
+    if np.isnan(xi):
+        out[:] = np.nan
+        return
+    xx = max(xi, 1e-3)
+    t_last = (K - 1) * dlt
+    for j in range(1, K - 1):
+        t = j * dlt
+        out[j] = (
+            math.pow(max(xx - (t - dlt), 0.0), 3.0) - 2.0 * math.pow(max(xx - t, 0.0), 3.0)
+            + math.pow(max(xx - (t + dlt), 0.0), 3.0)
+        ) / (6.0 * dlt)
+    out[0] = (dlt * xx**2 / 2.0 - math.pow(xx, 3.0) / 6.0 + math.pow(max(xx - dlt, 0.0), 3.0) / 6.0) / dlt
+    out[K - 1] = (math.pow(max(xx - (t_last - dlt), 0.0), 3.0) - math.pow(max(xx - t_last, 0.0), 3.0)) / (6.0 * dlt)
+    for j in range(K):
+        out[j] = 2.0 * out[j] / (xx * xx)
+
+
 @njit("void(float64[::1], float64, float64[:, ::1])", cache=True, nogil=True)
 def curvature_basis(x: np.ndarray, spacing_m: float, out: np.ndarray) -> None:  # pragma: no cover
     """`system_pc.lane_model.CurvatureProfile.basis` for K >= 2 knots, points x (n,) [m] -> (n, K).
@@ -473,24 +494,76 @@ def curvature_basis(x: np.ndarray, spacing_m: float, out: np.ndarray) -> None:  
     double integral of its hat function (the first a half hat from 0, the last a ramp, then
     flat), with r3(a) = max(x - a, 0)^3.
     """
-    K = out.shape[1]
-    dlt = spacing_m
-    t_last = (K - 1) * dlt
     for i in range(x.shape[0]):
-        if np.isnan(x[i]):
-            out[i, :] = np.nan
-            continue
-        xx = max(x[i], 1e-3)
-        for j in range(1, K - 1):
-            t = j * dlt
-            out[i, j] = (
-                math.pow(max(xx - (t - dlt), 0.0), 3.0) - 2.0 * math.pow(max(xx - t, 0.0), 3.0)
-                + math.pow(max(xx - (t + dlt), 0.0), 3.0)
-            ) / (6.0 * dlt)
-        out[i, 0] = (dlt * xx**2 / 2.0 - math.pow(xx, 3.0) / 6.0 + math.pow(max(xx - dlt, 0.0), 3.0) / 6.0) / dlt
-        out[i, K - 1] = (math.pow(max(xx - (t_last - dlt), 0.0), 3.0) - math.pow(max(xx - t_last, 0.0), 3.0)) / (6.0 * dlt)
-        for j in range(K):
-            out[i, j] = 2.0 * out[i, j] / (xx * xx)
+        _basis_row(x[i], spacing_m, out[i])
+
+
+@njit(
+    "void(float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[::1], float64, float64[:, :, ::1])",
+    cache=True,
+    nogil=True,
+)
+def predict_columns(  # pragma: no cover - compiled
+    params: np.ndarray,
+    offsets: np.ndarray,
+    g0: np.ndarray,
+    g1: np.ndarray,
+    gc: np.ndarray,
+    spacing_m: float,
+    out: np.ndarray,
+) -> None:
+    """`system_pc.lane_model.predict_columns` for hypotheses (H, P): the column of every mark on
+    every scan row into ``out`` (H, M, R), NaN where the mark curve does not cross the row.
+
+    Along row r, ground(u) = (g0 + u g1) / (1 + gc u); with the row's effective curvature k
+    fixed, f (1 + gc u)^2 is a quadratic a u^2 + b u + c0 in u, solved for the root continuous
+    with -c0/b. k is taken at the distance where the mark crosses the row: first at the row's
+    u = 0 point, then once more at the crossing found (exact for rows of constant distance,
+    where the second pass is skipped). K = 1 knot: pass ``spacing_m`` <= 0.
+    """
+    H, P = params.shape
+    K = P - 2
+    M, R = out.shape[1], out.shape[2]
+    refine = False
+    for r in range(R):
+        if g1[r, 0] != 0.0 or gc[r] != 0.0:
+            refine = True
+    bs = np.empty(max(K, 1))
+    for h in range(H):
+        d, psi = params[h, 0], params[h, 1]
+        n0, n1 = np.sin(psi), np.cos(psi)
+        for m in range(M):
+            o = offsets[m]
+            for r in range(R):
+                gx0, gy0, gx1, gy1, c = g0[r, 0], g0[r, 1], g1[r, 0], g1[r, 1], gc[r]
+                u = np.nan
+                for it in range(2 if refine else 1):
+                    if it:
+                        uu = u if np.isfinite(u) else 0.0
+                        x_at = (gx0 + gx1 * uu) / (1.0 + c * uu)
+                    else:
+                        x_at = gx0
+                    if K == 1:
+                        k = params[h, 2]
+                    else:
+                        _basis_row(x_at, spacing_m, bs)
+                        k = 0.0
+                        for j in range(K):
+                            k += bs[j] * params[h, 2 + j]
+                    one = 1.0 - k * d
+                    na = gx0 * n0 + gy0 * n1
+                    nb = gx1 * n0 + gy1 * n1
+                    cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
+                    a = k * (gx1 * gx1 + gy1 * gy1) / 2.0 - one * c * nb + cc * c * c
+                    b = k * (gx0 * gx1 + gy0 * gy1) - one * (nb + c * na) + 2.0 * c * cc
+                    c0 = k * (gx0 * gx0 + gy0 * gy0) / 2.0 - one * na + cc
+                    disc = b * b - 4.0 * a * c0
+                    if not disc >= 0.0:
+                        u = np.nan
+                        continue
+                    q = -(b + (1.0 if b >= 0 else -1.0) * np.sqrt(disc)) / 2.0
+                    u = c0 / q if abs(q) > 1e-12 else np.nan
+                out[h, m, r] = u
 
 
 @njit(cache=True, nogil=True, inline="always")

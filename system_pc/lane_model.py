@@ -313,21 +313,6 @@ def _stable_root(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
         return np.where(np.abs(q) > 1e-12, c / q, np.nan)
 
 
-def _row_quadratic(
-    k: FloatArray, d: FloatArray | float, n0: FloatArray | float, n1: FloatArray | float, o: FloatArray,
-    gx0: FloatArray, gy0: FloatArray, gx1: FloatArray, gy1: FloatArray, c: FloatArray,
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Coefficients of f(P(u)) (1 + c u)^2 = a u^2 + b u + c0 along a row P(u) = (g0 + u g1)/(1 + c u)."""
-    one = 1.0 - k * d
-    na = gx0 * n0 + gy0 * n1
-    nb = gx1 * n0 + gy1 * n1
-    cc = -d + k * d * d / 2.0 + o - k * o * o / 2.0
-    a = k * (gx1 * gx1 + gy1 * gy1) / 2.0 - one * c * nb + cc * c * c
-    b = k * (gx0 * gx1 + gy0 * gy1) - one * (nb + c * na) + 2.0 * c * cc
-    c0 = k * (gx0 * gx0 + gy0 * gy0) / 2.0 - one * na + cc
-    return a, b, c0
-
-
 def predict_columns(
     params: FloatArray,
     offsets: FloatArray,
@@ -342,27 +327,16 @@ def predict_columns(
     With the row's effective curvature fixed, f is quadratic in u along the row; the curvature
     is taken at the distance where the mark crosses the row (one refinement from the row's
     centre: exact for a camera without yaw, whose rows are lines of constant distance).
-    NaN where the mark curve does not cross the row's ground line.
+    NaN where the mark curve does not cross the row's ground line. Compiled
+    (`system_pc.kernels.predict_columns`).
     """
     p = np.asarray(params, dtype=np.float64)
-    d = p[..., 0, None, None]
-    psi = p[..., 1, None, None]
-    n0, n1 = np.sin(psi), np.cos(psi)
-    gx0, gy0 = g0[:, 0], g0[:, 1]
-    gx1, gy1 = g1[:, 0], g1[:, 1]
-    c = np.zeros(len(g0)) if gc is None else gc
-    o = offsets[:, None]
-    kn = p[..., None, None, 2:]
-    refine = bool(np.any(gx1 != 0) or np.any(c != 0))
-    u = np.full(np.broadcast_shapes(d.shape, o.shape, gx0.shape), np.nan)
-    x_at: FloatArray = np.broadcast_to(gx0, gx0.shape)
-    for it in range(2 if refine else 1):
-        if it:
-            uu = np.where(np.isfinite(u), u, 0.0)
-            x_at = (gx0 + gx1 * uu) / (1.0 + c * uu)
-        k = np.sum(profile.basis(x_at) * kn, axis=-1)
-        a, b, c0 = _row_quadratic(k, d, n0, n1, o, gx0, gy0, gx1, gy1, c)
-        u = _stable_root(np.broadcast_to(a, c0.shape), np.broadcast_to(b, c0.shape), c0)
+    flat = _kernel_array(p.reshape(-1, p.shape[-1]))
+    offs = _kernel_array(offsets)
+    out = np.empty((flat.shape[0], len(offs), len(g0)))
+    c = np.zeros(len(g0)) if gc is None else _kernel_array(gc)
+    kernels.predict_columns(flat, offs, _kernel_array(g0), _kernel_array(g1), c, float(profile.knot_spacing_m), out)
+    u = out.reshape(p.shape[:-1] + out.shape[1:])
     return u
 
 
@@ -503,7 +477,7 @@ def predict_rows(
 class RowPredictor:
     """`predict_rows` for fixed scan rows and marks, with the rows' constant terms computed once
     (the guided search predicts every frame). Rows without a homography (``gc = 0``): the
-    quadratic of `_row_quadratic` then reduces to ``a = k |g1|^2 / 2``,
+    row quadratic of `predict_columns` then reduces to ``a = k |g1|^2 / 2``,
     ``b = k g0.g1 - (1 - k d) n.g1`` and ``c0 = k |g0|^2 / 2 - (1 - k d) n.g0 + cc``."""
 
     def __init__(self, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray) -> None:

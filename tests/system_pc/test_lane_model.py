@@ -166,3 +166,23 @@ def test_fit_lane_takes_read_only_broadcast_inputs_and_inactive_garbage() -> Non
     np.testing.assert_allclose(p[:, 0], -0.3, atol=1e-6)  # both fits put the mark 0.3 m to the left
     np.testing.assert_allclose(p[0], p[1], atol=1e-6)
     assert np.all(np.isfinite(f[1, 1::3])) and np.allclose(z, f / 0.03)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(-1.0, 1.0), st.floats(-0.1, 0.1), st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-3.0, 3.0))
+def test_predicted_columns_lie_on_their_mark_with_a_yawed_camera(d: float, psi: float, k0: float, k1: float, yaw_deg: float) -> None:
+    """On rows that are not lines of constant distance (a yawed camera's, with a homography
+    term), the predicted column's ground point is on the mark: the mark equation is ~0 there."""
+    rows = np.arange(110, 200, 9) + 0.5
+    cam = CameraModel(yaw_deg=yaw_deg)
+    g0, g1, gc = cam.row_ground(rows)
+    params = np.concatenate([[d, psi], np.linspace(k0, k1, PROFILE.n_knots)])
+    u = predict_columns(params, LANE.offsets_m, g0, g1, PROFILE, gc)
+    ok = np.isfinite(u)
+    assert ok.sum() >= 10
+    den = 1.0 + gc[None, :] * u
+    x = (g0[None, :, 0] + u * g1[None, :, 0]) / den
+    y = (g0[None, :, 1] + u * g1[None, :, 1]) / den
+    o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
+    f = mark_distance(params, x[ok], y[ok], o[ok], PROFILE)
+    np.testing.assert_allclose(f, 0.0, atol=2e-3)
