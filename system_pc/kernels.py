@@ -409,11 +409,16 @@ def fit_batch(  # pragma: no cover - compiled
     p_out: np.ndarray,
     f_out: np.ndarray,
 ) -> None:
-    """`fit_single` for H hypotheses at once: every array has the hypotheses first, (H, N[, K])."""
-    for h in range(init.shape[0]):
+    """`fit_single` for the H hypotheses of ``p_out`` (H, P) at once.
+
+    Every point array has the hypotheses first, (H, N[, K]), or one row (1, N[, K]) that all
+    hypotheses share; so does ``init``.
+    """
+    for h in range(p_out.shape[0]):
         fit_single(
-            x[h], y[h], offset[h], sigma_m[h], active[h], basis[h], init[h], mu, lam, lim, iterations, huber, tukey,
-            p_out[h], f_out[h],
+            x[min(h, x.shape[0] - 1)], y[min(h, y.shape[0] - 1)], offset[min(h, offset.shape[0] - 1)],
+            sigma_m[min(h, sigma_m.shape[0] - 1)], active[min(h, active.shape[0] - 1)], basis[min(h, basis.shape[0] - 1)],
+            init[min(h, init.shape[0] - 1)], mu, lam, lim, iterations, huber, tukey, p_out[h], f_out[h],
         )
 
 

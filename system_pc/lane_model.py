@@ -274,14 +274,15 @@ def fit_lane(
     p = np.empty((H, profile.n_params))
     f = np.empty((H, N))
 
-    def batch(a: np.ndarray, *tail: int) -> np.ndarray:
-        """``a`` broadcast to (H, N, ...) as the kernel takes it (one copy where broadcast)."""
-        return _kernel_array(np.broadcast_to(a, (H, N, *tail)), a.dtype)
+    def rows(a: np.ndarray, *tail: int) -> np.ndarray:
+        """``a`` (H or 1, N, ...) as the kernel takes it (copied only where it broadcasts along N)."""
+        if a.shape[1] != N:
+            a = np.broadcast_to(a, (a.shape[0], N, *tail))
+        return _kernel_array(a, a.dtype)
 
     kernels.fit_batch(
-        batch(X), batch(Y), batch(Off), batch(S), batch(act), batch(bs, profile.n_knots),
-        _kernel_array(np.broadcast_to(p0, (H, profile.n_params))), _kernel_array(mu), _kernel_array(lam), lim,
-        int(iterations), float(huber), float(tukey), p, f,
+        rows(X), rows(Y), rows(Off), rows(S), rows(act), rows(bs, profile.n_knots), _kernel_array(p0),
+        _kernel_array(mu), _kernel_array(lam), lim, int(iterations), float(huber), float(tukey), p, f,
     )
     z = f / S
     if single:
