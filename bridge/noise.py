@@ -12,13 +12,11 @@ The chain, in the order applied (each effect is off when its parameter is 0):
 1. geometry: the camera-on-monitor perspective (slight and fixed: the camera is not square to
    the screen), the capture's per-line time-base error (line jitter plus a slow wander along the
    frame) and occasional tearing (loss of horizontal sync: every line below a row shifted
-   sideways), in one ``cv2.remap`` of the whole picture. When there is no perspective and no tear
-   and every line moves by less than 1 px (colour) or 2 px (gray), the shift is instead applied
-   to the luma, after its band limit (they commute), as a whole-pixel move of the line plus the
-   exact linear interpolation with the neighbouring pixel: what the resampling computes (within
-   1 level, remap's fixed-point rounding), at a fraction of the cost; chroma is band-limited far
-   below sub-pixel shifts, moving it too would be invisible work.
-2. optics (camera path): a Gaussian defocus blur of the luma.
+   sideways). With a perspective all three are one ``cv2.remap`` of the picture; without one
+   (S-Video) each line is moved by its shift in the compiled pass, as the linear interpolation
+   with a replicated border that resampling computes, for luma and chroma alike (they share
+   the sync), after the band limits (they commute).
+2. optics (camera path): a Gaussian defocus blur of the picture.
 3. luma bandwidth: ``luma_bandwidth_mhz`` over an ``active_line_us`` line (5 MHz over 52 us =
    260 cycles, about 520 samples a line) as a horizontal Gaussian whose -3 dB point sits at that
    bandwidth scaled to the image width (at 320 px only the attenuation at the capture's Nyquist,
@@ -43,13 +41,15 @@ sigma and reproducible for a seed, but two frames' fields are windows of the sam
 different raster offsets, so pixel (x, y) of two frames carries different samples (an offset
 difference of 0 has probability 1 / (H W)) while the set of values repeats; a temporal average
 over many frames still converges, and nothing downstream compares noise fields across frames.
-Every intermediate lives in per-size scratch buffers (fresh arrays per step cost page faults
-that took a third of the budget); gain, offset, noise, rounding and saturation are one
-``cv2.addWeighted`` pass; the per-line time-base error is a whole-pixel row move plus one
-difference image times a per-row factor image (cv2 passes: numpy broadcasting over strided
-views measured 2-3x slower); low-pass kernels and the wander's sin/cos basis are cached per
-size; effect bits are plain ints (IntFlag arithmetic cost ~5 us a step). bench/video_link.py
-prints the figures (wall clock and the thread's CPU time).
+Steps 1 (without perspective) and 3-6 run as one compiled pass over the frame
+(`bridge.noise_kernels.analog_pass`): the chain of nine OpenCV calls it replaced spent most of
+its time moving whole frames between scratch buffers and in per-call overhead (``svideo``
+320x240: gray 274-363 us -> ~90 us, BGR ~510 -> ~280 us a frame, Python's random draws
+included). Python draws every random quantity of a frame (in a fixed order, from the link's
+generator) and keeps the scratch buffers per size (fresh arrays per step cost page faults);
+low-pass kernels and the wander's sin/cos basis are cached per size; effect bits are plain
+ints (IntFlag arithmetic cost ~5 us a step). bench/video_link.py prints the figures (wall
+clock and the thread's CPU time).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ import cv2
 import numpy as np
 
 from bridge.errors import FrameError, LinkConfigError
+from bridge.noise_kernels import analog_pass
 
 
 class Effect(enum.IntFlag):
@@ -469,29 +470,6 @@ def _gaussian_ksize(sigma: float) -> int:
     return max(3, 2 * math.ceil(3.0 * sigma) + 1)
 
 
-_INTERP_MAX_SHIFT_PX = 1.0
-"""Colour frames whose per-line shifts all stay within this size get them as a per-line linear
-interpolation of the luma only (exactly what resampling computes, at a fraction of the cost);
-chroma, band-limited far below such shifts, is not moved. Larger shifts resample all channels."""
-
-_INTERP_MAX_SHIFT_GRAY_PX = 2.0
-"""The same bound for gray frames, which have no chroma to keep in register: the per-line
-interpolation handles any shift in [-2, 2) px exactly. (For ``svideo`` about one frame in 12
-has a line beyond 1 px; resampling it cost 165 us to 2.5 ms on the shared 2-CPU machine.)"""
-
-_PAD = 2
-"""Replicated border columns on each side of the luma copy the per-line interpolation reads
-from: enough for whole-pixel moves k = floor(s) in [-2, 1] plus the right-hand neighbour."""
-
-
-def _convert(src: np.ndarray, dst: np.ndarray) -> None:
-    """YCrCb -> BGR (or a plain copy for gray) into ``dst``, which may be a field view."""
-    if src.ndim == 3:
-        cv2.cvtColor(src, cv2.COLOR_YCrCb2BGR, dst=dst)
-    else:
-        np.copyto(dst, src)
-
-
 def _lowpass(sigma: float) -> tuple[int, float] | None:
     """``(ksize, sigma)`` for cv2.GaussianBlur realising a Gaussian low-pass of ``sigma`` [px].
 
@@ -515,6 +493,14 @@ def _lowpass(sigma: float) -> tuple[int, float] | None:
     return 3, math.sqrt(-1.0 / (2.0 * math.log(ratio)))
 
 
+def _taps(lowpass: tuple[int, float] | None) -> np.ndarray:
+    """The sampled kernel of a `_lowpass` result as float32 taps (``[1]``: no filtering)."""
+    if lowpass is None:
+        return np.ones(1, np.float32)
+    ksize, sigma = lowpass
+    return np.ascontiguousarray(cv2.getGaussianKernel(ksize, sigma).ravel(), dtype=np.float32)
+
+
 def _wander_basis(h: int) -> np.ndarray:
     """Columns sin(2 pi t), cos(2 pi t), sin(4 pi t), cos(4 pi t) at t = row / h: with
     sin(x + p) = sin x cos p + cos x sin p, the wander of any phase is this times 4 numbers."""
@@ -532,25 +518,16 @@ def _wander_basis(h: int) -> np.ndarray:
 
 
 class _Buffers:
-    """Scratch arrays of one frame size, reused frame after frame."""
+    """Scratch arrays of one frame size, reused frame after frame (two sets alternate, so the
+    previous frame's picture stays intact for the next frame's odd field)."""
 
-    def __init__(self, h: int, w: int) -> None:
-        u8, f32 = np.uint8, np.float32
-        self.ycc = np.empty((h, w, 3), u8)
-        self.ycc_warp = np.empty((h, w, 3), u8)
-        self.ycc_blur = np.empty((h, w, 3), u8)
-        self.luma = np.empty((h, w), u8)
-        self.luma_warp = np.empty((h, w), u8)
-        self.luma_blur = np.empty((h, w), u8)
-        self.luma_band = np.empty((h, w), u8)
-        self.luma_out = np.empty((h, w), u8)
-        self.map_x = np.empty((h, w), f32)
-        self.yf = np.empty((h, w), f32)
-        self.grad = np.empty((h, w), f32)
-        self.frac = np.empty((h, w), f32)
-        self.pad = np.empty((h, w + 2 * _PAD), u8)
-        self.q = np.empty((h, w + 1), u8)
-        self.chroma = np.empty((h, w, 2), np.int16)
+    def __init__(self, h: int, w: int, c: int) -> None:
+        self.picture = np.empty(h * w * c, np.uint8)  # this frame's YCrCb / gray picture, flat
+        self.warp = np.empty((h, w, c) if c > 1 else (h, w), np.uint8)  # camera-path geometry
+        self.defocus = np.empty_like(self.warp)
+        self.map_x = np.empty((h, w), np.float32)
+        self.line_gain = np.empty(h, np.float32)
+        self.scratch = np.empty((9, w), np.float32)
 
 
 @dataclass
@@ -561,16 +538,15 @@ class _SizeCache:
     width: int
     base_x: np.ndarray  # (H, W) float32 source x of each pixel (perspective applied)
     base_y: np.ndarray  # (H, W) float32 source y
-    plain_x: np.ndarray  # (H, W) float32 identity x (for the luma-only jitter pass)
-    plain_y: np.ndarray
-    static_gain: np.ndarray | None  # vignette x moire (H, W) float32, None when flat
-    luma_bank: np.ndarray | None  # flat float32 N(0,1) samples
-    chroma_bank: np.ndarray | None  # flat (n, 2) int16 band-limited chroma noise [levels]
+    channels: int
+    static_gain: np.ndarray  # vignette x moire, flat H * W float32; empty when flat
+    luma_bank: np.ndarray  # flat float32 N(0,1) samples (2 H W); empty without noise
+    chroma_bank: np.ndarray  # flat interleaved (Cr, Cb) int16 chroma noise [levels]; or empty
     rows: np.ndarray  # (H,) float32 row index
-    rows_frac: np.ndarray  # (H,) float32 row index / H
     wander_basis: np.ndarray  # (H, 4) float32 sin/cos(2 pi t), sin/cos(4 pi t), t = row / H
-    luma_lowpass: tuple[int, float] | None  # `_lowpass` of the luma bandwidth at this width
-    chroma_lowpass: tuple[int, float] | None
+    luma_taps: np.ndarray  # float32 low-pass kernel of the luma bandwidth at this width ([1]: none)
+    chroma_taps: np.ndarray
+    zero_shift: np.ndarray  # (H,) float32 zeros: lines already moved by the geometry remap
     buffer_sets: tuple[_Buffers, _Buffers]
     which: int = 0
 
@@ -618,9 +594,9 @@ class AnalogLink:
         self._prev = None
 
     # ----------------------------------------------------------------------------- size cache
-    def _size_cache(self, h: int, w: int) -> _SizeCache:
+    def _size_cache(self, h: int, w: int, channels: int) -> _SizeCache:
         c = self._cache
-        if c is not None and c.height == h and c.width == w:
+        if c is not None and c.height == h and c.width == w and c.channels == channels:
             return c
         cfg = self.config
         xs = np.arange(w, dtype=np.float32)
@@ -639,7 +615,7 @@ class AnalogLink:
             )
             base_x = np.ascontiguousarray(pts[..., 0] / pts[..., 2], dtype=np.float32)
             base_y = np.ascontiguousarray(pts[..., 1] / pts[..., 2], dtype=np.float32)
-        static: np.ndarray | None = None
+        static = np.empty(0, np.float32)
         if cfg.vignette_rel > 0 or cfg.moire_rel > 0:
             static = np.ones((h, w), dtype=np.float32)
             if cfg.vignette_rel > 0:
@@ -658,11 +634,12 @@ class AnalogLink:
                     1.0
                     + cfg.moire_rel * 0.5 * (np.cos(2 * np.pi * phase) + np.cos(2 * np.pi * phase2))
                 ).astype(np.float32)
+            static = np.ascontiguousarray(static.reshape(-1))
         n = h * w
-        luma_bank = None
+        luma_bank = np.empty(0, np.float32)
         if cfg.noise_sigma_levels > 0:
             luma_bank = self.rng.standard_normal(2 * n, dtype=np.float32)
-        chroma_bank = None
+        chroma_bank = np.empty(0, np.int16)
         if cfg.chroma_noise_sigma_levels > 0:
             white = self.rng.standard_normal((2 * h, w, 2), dtype=np.float32)
             sc = max(cfg.chroma_sigma_px(w), 1.0)
@@ -670,23 +647,22 @@ class AnalogLink:
                 cv2.GaussianBlur(white, (_gaussian_ksize(sc), 1), sc), dtype=np.float32
             )
             raw *= cfg.chroma_noise_sigma_levels / max(float(raw.std()), 1e-6)
-            chroma_bank = np.ascontiguousarray(np.rint(raw).astype(np.int16).reshape(-1, 2))
+            chroma_bank = np.ascontiguousarray(np.rint(raw).astype(np.int16).reshape(-1))
         self._cache = _SizeCache(
             height=h,
             width=w,
             base_x=base_x,
             base_y=base_y,
-            plain_x=plain_x,
-            plain_y=plain_y,
+            channels=channels,
             static_gain=static,
             luma_bank=luma_bank,
             chroma_bank=chroma_bank,
             rows=ys,
-            rows_frac=ys / np.float32(h),
             wander_basis=_wander_basis(h),
-            luma_lowpass=_lowpass(cfg.luma_sigma_px(w)),
-            chroma_lowpass=_lowpass(cfg.chroma_sigma_px(w)),
-            buffer_sets=(_Buffers(h, w), _Buffers(h, w)),
+            luma_taps=_taps(_lowpass(cfg.luma_sigma_px(w))),
+            chroma_taps=_taps(_lowpass(cfg.chroma_sigma_px(w))),
+            zero_shift=np.zeros(h, np.float32),
+            buffer_sets=(_Buffers(h, w, channels), _Buffers(h, w, channels)),
         )
         self._prev = None
         return self._cache
@@ -706,8 +682,8 @@ class AnalogLink:
         if self._clean:
             return image.copy(), NoiseRecord(preset=cfg.name)
         rng = self.rng
-        cache = self._size_cache(h, w)
         colour = image.ndim == 3
+        cache = self._size_cache(h, w, 3 if colour else 1)
 
         # --- per-frame random draws (fixed order, one call where possible: reproducible and cheap).
         # Effect bits are collected as a plain int: IntFlag arithmetic costs microseconds a step.
@@ -750,6 +726,7 @@ class AnalogLink:
             shift[tear_row:] += np.float32(amount)
             eff |= _TEAR
         jitter_rms = math.sqrt(float(np.dot(shift, shift)) / h) if shift is not None else 0.0
+        buf = cache.buffers
         gain, offset = 1.0, 0.0
         if cfg.drift_gain_rel > 0 or cfg.drift_offset_levels > 0:
             a = math.exp(-1.0 / cfg.drift_time_const_frames)
@@ -764,7 +741,7 @@ class AnalogLink:
             gain *= 1.0 + cfg.flicker_rel * float(rng.standard_normal())
             eff |= _FLICKER
         gain = max(gain, 0.05)
-        row_gain = None
+        line_gain = buf.line_gain
         if cfg.band_rel > 0:
             self._band_phase = (
                 self._band_phase
@@ -772,20 +749,21 @@ class AnalogLink:
                 + 0.005 * float(rng.standard_normal())
             ) % 1.0
             period = cfg.band_period_frac * h
-            row_gain = (
-                gain
-                * (
-                    1.0
-                    + cfg.band_rel * np.sin(2 * np.pi * (cache.rows / period + self._band_phase))
-                )
-            ).astype(np.float32)
+            np.multiply(cache.rows, np.float32(1.0 / period), out=line_gain)
+            line_gain += np.float32(self._band_phase)
+            line_gain *= np.float32(2 * np.pi)
+            np.sin(line_gain, out=line_gain)
+            line_gain *= np.float32(gain * cfg.band_rel)
+            line_gain += np.float32(gain)
             eff |= _ROLLING_BAND
+        else:
+            line_gain.fill(gain)
         noise_off = 0
-        if cache.luma_bank is not None:
+        if cache.luma_bank.size:
             noise_off = int(rng.integers(0, h * w))
             eff |= _NOISE
         chroma_off = 0
-        if cache.chroma_bank is not None and colour:
+        if cache.chroma_bank.size and colour:
             chroma_off = int(rng.integers(0, h * w))
         dropout_rows: np.ndarray | None = None
         if cfg.dropout_prob > 0 and rng.random() < cfg.dropout_prob:
@@ -793,191 +771,48 @@ class AnalogLink:
             dropout_rows = rng.integers(0, h, size=k)
             eff |= _DROPOUT
 
-        # --- colour space: work in YCrCb so luma and chroma get their own bandwidths.
-        # Every intermediate lives in a per-size scratch buffer: a fresh 300 kB array per step
-        # costs page faults that, measured, took a third of the frame budget.
-        buf = cache.buffers
-        ycc: np.ndarray | None = None
-        if colour:
-            ycc = cv2.cvtColor(image, cv2.COLOR_BGR2YCrCb, dst=buf.ycc)
-
-        # --- geometry: perspective + time-base error + tear in one resampling pass, unless the
-        # lines only move a little (see _interp_limit_px): then the per-line interpolation below.
-        interp_shift: np.ndarray | None = None
-        if cfg.perspective_frac > 0 or tear_row >= 0:
-            if cfg.perspective_frac > 0:
-                eff |= _PERSPECTIVE
+        # --- camera path: the fixed perspective (with the lines' time-base error and any tear
+        # folded into its map) and the defocus, by OpenCV on the BGR / gray picture
+        src = image if image.flags.writeable else image.copy()  # the compiled pass takes writable arrays
+        line_shift = shift if shift is not None else cache.zero_shift
+        if cfg.perspective_frac > 0:
             map_x = cache.base_x
             if shift is not None:
                 map_x = np.add(cache.base_x, shift[:, None], out=buf.map_x)
-            if ycc is not None:
-                ycc = cv2.remap(
-                    ycc,
-                    map_x,
-                    cache.base_y,
-                    cv2.INTER_LINEAR,
-                    dst=buf.ycc_warp,
-                    borderMode=cv2.BORDER_REPLICATE,
-                )
-                luma = cv2.extractChannel(ycc, 0, dst=buf.luma)
-            else:
-                luma = cv2.remap(
-                    image,
-                    map_x,
-                    cache.base_y,
-                    cv2.INTER_LINEAR,
-                    dst=buf.luma,
-                    borderMode=cv2.BORDER_REPLICATE,
-                )
-        else:
-            luma = cv2.extractChannel(ycc, 0, dst=buf.luma) if ycc is not None else image
-            if shift is not None:
-                # whole-pixel part k = floor(s) of every line's shift, and its range
-                whole = np.floor(shift)
-                lo, hi = int(whole.min()), int(whole.max())
-                limit = _INTERP_MAX_SHIFT_PX if colour else _INTERP_MAX_SHIFT_GRAY_PX
-                if -limit <= lo and hi < limit:
-                    interp_shift = shift
-                else:
-                    np.add(cache.plain_x, shift[:, None], out=buf.map_x)
-                    luma = cv2.remap(
-                        luma,
-                        buf.map_x,
-                        cache.plain_y,
-                        cv2.INTER_LINEAR,
-                        dst=buf.luma_warp,
-                        borderMode=cv2.BORDER_REPLICATE,
-                    )
-
-        # --- optics and luma bandwidth
+            src = cv2.remap(
+                image, map_x, cache.base_y, cv2.INTER_LINEAR, dst=buf.warp,
+                borderMode=cv2.BORDER_REPLICATE,
+            )  # fmt: skip
+            line_shift = cache.zero_shift
+            eff |= _PERSPECTIVE
         if cfg.optical_blur_frac > 0:
-            luma = cv2.GaussianBlur(luma, (0, 0), cfg.optical_blur_frac * w, dst=buf.luma_blur)
+            src = cv2.GaussianBlur(src, (0, 0), cfg.optical_blur_frac * w, dst=buf.defocus)
             eff |= _OPTICAL_BLUR
-        lp = cache.luma_lowpass
-        if lp is not None:
-            luma = cv2.GaussianBlur(luma, (lp[0], 1), lp[1], dst=buf.luma_band)
+        if cache.luma_taps.size > 1:
             eff |= _LUMA_BANDLIMIT
+        if colour and cache.chroma_taps.size > 1:
+            eff |= _CHROMA_BLEED
+        if cache.static_gain.size:
+            if cfg.vignette_rel > 0:
+                eff |= _VIGNETTE
+            if cfg.moire_rel > 0:
+                eff |= _MOIRE
 
-        # --- sub-pixel time-base error as a per-line linear interpolation (it commutes with the
-        # horizontal band limit): with s = k + f, k = floor(s), 0 <= f < 1, the line reads
-        # Y(x + s) = A(x) + f (A(x+1) - A(x)), A(x) = Y(clip(x + k)), exactly what cv2.remap
-        # with BORDER_REPLICATE computes. A is the line moved by k whole pixels (rows grouped by
-        # k, at most four groups), read from a copy with replicated borders; f multiplies the
-        # difference image through a per-row filled factor image (one cv2 pass each instead of
-        # numpy broadcasting over strided views, which measured 2-3x slower).
-        base = luma
-        grad: np.ndarray | None = None
-        if interp_shift is not None:
-            pad = cv2.copyMakeBorder(luma, 0, 0, _PAD, _PAD, cv2.BORDER_REPLICATE, dst=buf.pad)
-            q = buf.q
-            np.copyto(q, pad[:, _PAD : _PAD + w + 1])
-            for kv in range(lo, hi + 1):
-                if kv != 0:
-                    rows = np.flatnonzero(whole == kv)
-                    if rows.size:
-                        q[rows] = pad[rows, _PAD + kv : _PAD + kv + w + 1]
-            grad = cv2.subtract(q[:, 1:], q[:, :w], dst=buf.grad, dtype=cv2.CV_32F)
-            frac = buf.frac
-            np.subtract(interp_shift, whole, out=whole)
-            np.copyto(frac, whole[:, None])
-            cv2.multiply(grad, frac, dst=grad)
-            base = q[:, :w]
-
-        # --- photometry + additive noise; cv2.addWeighted does gain, offset, noise, rounding
-        # and saturation to uint8 in one pass over the frame.
-        noise = None
-        if cache.luma_bank is not None:
-            noise = cache.luma_bank[noise_off : noise_off + h * w].reshape(h, w)
-        sigma = cfg.noise_sigma_levels
-        static = cache.static_gain
-        if static is None and row_gain is None:
-            if grad is None:
-                luma = cv2.addWeighted(
-                    base,
-                    gain,
-                    noise if noise is not None else base,
-                    sigma if noise is not None else 0.0,
-                    offset,
-                    dst=buf.luma_out,
-                    dtype=cv2.CV_8U,
-                )
-            else:
-                # gain * (A + f dA) + sigma * n + offset = gain * (A + (f dA + sigma/gain n))
-                if noise is not None:
-                    cv2.scaleAdd(noise, sigma / gain, grad, dst=grad)
-                luma = cv2.addWeighted(
-                    base, gain, grad, gain, offset, dst=buf.luma_out, dtype=cv2.CV_8U
-                )
-        else:
-            # (Y + f dY) * static * row gain (or * gain), then + sigma n + offset: the gains are
-            # cv2 multiplies (the per-row one through a filled factor image).
-            yf = buf.yf
-            if grad is None:
-                np.copyto(yf, base)
-            else:
-                cv2.add(base, grad, dst=yf, dtype=cv2.CV_32F)
-            alpha = gain
-            if row_gain is not None:
-                np.copyto(buf.frac, row_gain[:, None])
-                cv2.multiply(yf, buf.frac, dst=yf)
-                alpha = 1.0
-            if static is not None:
-                cv2.multiply(yf, static, dst=yf, scale=alpha)
-                alpha = 1.0
-                if cfg.vignette_rel > 0:
-                    eff |= _VIGNETTE
-                if cfg.moire_rel > 0:
-                    eff |= _MOIRE
-            luma = cv2.addWeighted(
-                yf,
-                alpha,
-                noise if noise is not None else yf,
-                sigma if noise is not None else 0.0,
-                offset,
-                dst=buf.luma_out,
-                dtype=cv2.CV_8U,
-            )
-
-        # --- chroma bandwidth + chroma noise, then put the luma back
-        if ycc is not None:
-            lp = cache.chroma_lowpass
-            if lp is not None:
-                ycc = cv2.GaussianBlur(ycc, (lp[0], 1), lp[1], dst=buf.ycc_blur)
-                eff |= _CHROMA_BLEED
-            if cache.chroma_bank is not None:
-                cn = cache.chroma_bank[chroma_off : chroma_off + h * w].reshape(h, w, 2)
-                chroma = buf.chroma
-                np.add(ycc[:, :, 1:], cn, out=chroma, dtype=np.int16)
-                np.clip(chroma, 0, 255, out=chroma)
-                ycc[:, :, 1:] = chroma
-            cv2.insertChannel(luma, ycc, 0)
-            cur = ycc
-        else:
-            cur = luma
-
-        # --- interlace, fused with the conversion back to BGR (each field converted once).
-        # ``cur`` lives in this frame's buffer set; the sets alternate, so the previous frame's
-        # picture is still intact for its odd field.
+        # --- everything per line, in one compiled pass (`bridge.noise_kernels`): YCrCb, band
+        # limits, time-base error, photometry, noise, this frame's picture, interlace, BGR out
         mode = cfg.field_mode
-        prev = self._prev if self._prev is not None and self._prev.shape == cur.shape else None
-        if mode is FieldMode.PROGRESSIVE:
-            out = cv2.cvtColor(cur, cv2.COLOR_YCrCb2BGR) if colour else cur.copy()
-        elif mode is FieldMode.COMBING:
-            if colour:
-                out = np.empty(image.shape, np.uint8)
-                _convert(cur[0::2], out[0::2])
-                _convert((prev if prev is not None else cur)[1::2], out[1::2])
-            else:
-                out = cur.copy()
-                if prev is not None:
-                    out[1::2] = prev[1::2]
+        prev = self._prev if self._prev is not None and self._prev.shape == buf.picture.shape else None
+        out = np.empty(image.shape, np.uint8)
+        analog_pass(
+            src.reshape(-1), h, w, cache.channels, colour, cache.luma_taps, cache.chroma_taps,
+            line_shift, line_gain, cache.static_gain, cache.luma_bank, noise_off,
+            cfg.noise_sigma_levels, offset, cache.chroma_bank, chroma_off, buf.picture,
+            prev if prev is not None else buf.picture, prev is not None, int(mode),
+            out.reshape(-1), buf.scratch,
+        )  # fmt: skip
+        if mode is not FieldMode.PROGRESSIVE:
             eff |= _INTERLACE
-        else:
-            out = np.empty(image.shape, np.uint8)
-            _convert(cur[0::2], out[0::2])
-            out[1::2] = out[0 : h - (h % 2) : 2]
-            eff |= _INTERLACE
-        self._prev = cur
+        self._prev = buf.picture
         cache.flip()
 
         # --- lost lines: black, no colour

@@ -299,19 +299,27 @@ def test_camera_on_monitor_path_effects() -> None:
     assert corner_ratio(gray_out) < corner_ratio(gray_in) - 0.03
 
 
-def test_per_line_interpolation_matches_resampling(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The fast time-base-error path of gray frames (whole-pixel move + linear interpolation,
-    lines up to 2 px) gives what cv2.remap gives for the same shifts, within remap's
-    fixed-point rounding (1 level)."""
+def test_line_jitter_is_what_resampling_gives(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every line of a gray frame comes out moved by its drawn time-base error as cv2.remap
+    (linear, replicated border) moves it, within remap's fixed-point rounding (1 level); the
+    shifts are read off the compiled pass's arguments."""
     import bridge.noise as noise_module
 
-    cfg = NoiseConfig(jitter_rms_px=0.4, jitter_wander_px=0.4)
-    frames = [np.ascontiguousarray(f[:, :, 1]) for f in _frames(12)]
-    fast = AnalogLink(cfg, np.random.default_rng(11))
-    fast_out = [fast.apply(f)[0] for f in frames]
-    monkeypatch.setattr(noise_module, "_INTERP_MAX_SHIFT_GRAY_PX", 0.0)  # always resample
-    slow = AnalogLink(cfg, np.random.default_rng(11))
-    for f, a in zip(frames, fast_out, strict=True):
-        b = slow.apply(f)[0]
-        assert np.abs(a.astype(int) - b.astype(int)).max() <= 1
-        assert np.abs(a.astype(int) - f.astype(int)).max() >= 10  # the lines really moved
+    shifts: list[np.ndarray] = []
+
+    def spy(*args: object) -> None:
+        shifts.append(np.array(args[7], copy=True))
+        noise_module_kernel(*args)
+
+    noise_module_kernel = noise_module.analog_pass
+    monkeypatch.setattr(noise_module, "analog_pass", spy)
+    cfg = NoiseConfig(jitter_rms_px=0.8, jitter_wander_px=1.5)  # lines up to several px
+    link = AnalogLink(cfg, np.random.default_rng(11))
+    h, w = 240, 320
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    for f in [np.ascontiguousarray(f[:, :, 1]) for f in _frames(12)]:
+        out = link.apply(f)[0]
+        ref = cv2.remap(f, xs + shifts[-1][:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        assert np.abs(out.astype(int) - ref.astype(int)).max() <= 1
+        assert np.abs(out.astype(int) - f.astype(int)).max() >= 10  # the lines really moved
+    assert max(float(np.abs(s).max()) for s in shifts) > 2.0
