@@ -47,6 +47,7 @@ def main() -> None:
     print(f"lockstep, 320x240, svideo, {args.actions} actions:")
     print(f"  actions/s {plain['actions_per_s']}  (simulator frames/s {simp['frames_per_s']}, lockstep timeouts {simp['lockstep_timeouts']})")
     print(f"  frame->command latency (simulator publish -> EPS accepted) p50 {plain['latency_frame_to_command_ms_p50']:.2f} ms  p99 {plain['latency_frame_to_command_ms_p99']:.2f} ms")
+    print("  Simulator-PC stages p50 [ms]: " + ", ".join(f"{k} {v}" for k, v in simp.get("stage_ms_p50", {}).items()))
     print("  System-PC stages p50 [ms]: " + ", ".join(f"{k} {v}" for k, v in sysp["stage_ms_p50"].items()))
     print("  System-PC stages p99 [ms]: " + ", ".join(f"{k} {v}" for k, v in sysp["stage_ms_p99"].items()))
     print(f"realtime, 25 fps, {args.realtime_actions} actions:")
@@ -57,6 +58,7 @@ def main() -> None:
     out.update({
         "lockstep_actions_per_s": plain["actions_per_s"], "lockstep_latency_ms_p50": plain["latency_frame_to_command_ms_p50"],
         "lockstep_latency_ms_p99": plain["latency_frame_to_command_ms_p99"], "stage_ms_p50": sysp["stage_ms_p50"],
+        "simulator_stage_ms_p50": simp.get("stage_ms_p50"),
         "realtime_latency_ms_p50": rt["latency_frame_to_command_ms_p50"], "realtime_latency_ms_p99": rt["latency_frame_to_command_ms_p99"],
         "realtime_fifo_latency_ms_p99": fifo["latency_frame_to_command_ms_p99"] if fifo else None,
         "rerun_actions_per_s": logged["actions_per_s"], "rerun_mb": rrd_mb, "load_after": os.getloadavg()[0],

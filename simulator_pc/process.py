@@ -176,8 +176,18 @@ def _field_problem(name: str, value: Any) -> str | None:
     return problem
 
 
+_STAGES = ("render", "noise", "encode", "state_send", "publish", "command_wait", "step")
+"""The frame loop's steps, timed per frame: render, analog noise, telemetry + JPEG + header,
+VEHICLE_STATE out on CAN, video + telemetry publish, (lockstep) waiting for the command, and
+the EPS + vehicle step."""
+
+
 def _percentile(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
+
+
+def _round3(value: float | None) -> float | None:
+    return None if value is None else round(value, 4)
 
 
 class SimulatorPc:
@@ -210,6 +220,8 @@ class SimulatorPc:
         self.laps = 0
         self.offroad_events = 0
         self.latency_ms: list[float] = []
+        self.stage_ms: dict[str, list[float]] = {name: [] for name in _STAGES}
+        """Per frame, the wall time [ms] of each step of the frame loop (`_STAGES`)."""
         self.abs_offsets: list[float] = []
         self._episode_reset_flag = True
         self._map_logged = False
@@ -259,13 +271,17 @@ class SimulatorPc:
             last_status = time.monotonic()
             while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
                 seq = self.frames
+                t0 = time.perf_counter()
                 image = self.sim.render()
+                t1 = time.perf_counter()
                 noisy, record = self.link.apply(image)
+                t2 = time.perf_counter()
                 tel = self.sim.telemetry()
                 jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
                 if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
                     jpeg = self._corrupt(jpeg)
                     self.corrupted += 1
+                t3 = time.perf_counter()
                 # VEHICLE_STATE for frame N goes out before frame N itself, so the System-PC
                 # knows whether N starts a new episode when N arrives
                 with self._eps_lock:
@@ -277,11 +293,14 @@ class SimulatorPc:
                     )
                 )
                 self._episode_reset_flag = False
+                t4 = time.perf_counter()
                 t_pub = time.monotonic()
                 video.publish(jpeg, header)
                 telemetry.publish({"seq": seq, **tel.as_dict()})
+                t5 = time.perf_counter()
                 if self.runlog is not None:
                     self._log(seq, jpeg, tel)
+                t6 = time.perf_counter()
                 if self._lockstep:
                     if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
                         self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
@@ -299,10 +318,21 @@ class SimulatorPc:
                         self._stop_event.wait(remaining)
                     if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
                         next_tick = time.monotonic()
+                t7 = time.perf_counter()
                 lap_before = self.sim.lap
                 with self._eps_lock:
                     target = self.eps.target_steer_rad()
                 self.sim.step(target)
+                t8 = time.perf_counter()
+                st = self.stage_ms
+                st["render"].append((t1 - t0) * 1e3)
+                st["noise"].append((t2 - t1) * 1e3)
+                st["encode"].append((t3 - t2) * 1e3)
+                st["state_send"].append((t4 - t3) * 1e3)
+                st["publish"].append((t5 - t4) * 1e3)
+                if self._lockstep:
+                    st["command_wait"].append((t7 - t6) * 1e3)
+                st["step"].append((t8 - t7) * 1e3)
                 self.frames += 1
                 self.abs_offsets.append(abs(self.sim.d_m))
                 self.laps += self.sim.lap - lap_before
@@ -417,6 +447,8 @@ class SimulatorPc:
             "mean_abs_lateral_offset_m": float(np.mean(self.abs_offsets)) if self.abs_offsets else None,
             "latency_frame_to_command_ms_p50": _percentile(self.latency_ms, 50),
             "latency_frame_to_command_ms_p99": _percentile(self.latency_ms, 99),
+            "stage_ms_p50": {k: _round3(_percentile(v, 50)) for k, v in self.stage_ms.items() if v},
+            "stage_ms_p99": {k: _round3(_percentile(v, 99)) for k, v in self.stage_ms.items() if v},
             "eps": eps.as_dict(),
             "eps_rejected_total": eps.rejected_total,
             "eps_faulted_at_end": self.eps.faulted,
