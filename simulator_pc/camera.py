@@ -18,7 +18,10 @@ in the usual case nothing is clipped: every strip side starts at a station just 
 and in front of the camera, so the start edges are out of view (`Camera._scene_in_front`). Any
 other pose (off the road, looking back, a camera that sees the ground below its near plane) takes
 the general path that clips against a near plane, exactly in 3-D so straight edges stay straight
-(`Camera._scene_clipped`). A 320x240 frame takes about 0.15 ms (bench/simulator.py).
+(`Camera._scene_clipped`). The usual path's vertex geometry (stations to fixed-point polygon
+vertices) is one compiled pass (`simulator_pc.camera_kernels.front_polygons`). A 320x240 frame
+takes about 0.10 ms gray, 0.12 ms BGR (bench/simulator.py; 0.16 / 0.20 ms with that geometry in
+numpy).
 
 The ground-truth projection intersects the same projected mark edges with the centre line of
 every image row; perception is tested against it.
@@ -35,6 +38,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from simulator_pc.camera_kernels import front_polygons
 from simulator_pc.errors import CameraConfigError
 from simulator_pc.road import Road
 
@@ -190,10 +194,11 @@ class _FrontLayout:
 
     station: NDArray[np.intp]
     """Per padded vertex: index of its station."""
-    dmul: FloatArray
-    """Per padded vertex: [1, 1, d, d, 1], turning centreline rows into road-point rows."""
+    d_m: FloatArray
+    """Per padded vertex: its lateral offset [m] (the centreline row [x, y, cos, sin, 1] times
+    [1, 1, d, d, 1] is the road point's row)."""
     end_sign: FloatArray
-    """Per padded vertex, shape (V, 1): +1 at a side's first vertex, -1 at its last, else 0."""
+    """Per padded vertex: +1 at a side's first vertex, -1 at its last, else 0."""
     real: NDArray[np.intp]
     """The padded positions of the real vertices, in ring order."""
     first: NDArray[np.intp]
@@ -277,6 +282,10 @@ class Camera:
         self._ground_to_fill = np.array([[0.0, -self._sp, self._cp], [-1.0, 0.0, 0.0]]) @ to_fill
         self._fill_const = np.array([0.0, c.height_m * self._cp, c.height_m * self._sp]) @ to_fill
         self._lim_fix = 8.0 * _SS * max(c.width_px, c.height_px) * _SCALE
+        self._xyz_buf = np.empty((0, 3))  # scratch of `front_polygons`, grown on demand
+        self._uv_buf = np.empty((0, 2))
+        self._sides_road: Road | None = None
+        self._sides: tuple[float, ...] = ()
 
     def _colour_table(self) -> NDArray[np.int32]:
         """Averaged class code (n_asphalt + 5 n_mark of 4 samples) -> the BGR colour's bytes.
@@ -403,11 +412,9 @@ class Camera:
                 first.append(p0 + 1 if i % 2 == 0 else p0 + len(st))
             if i % 2 == 1:
                 starts.append(len(real))
-        dmul = np.ones((len(station), 5))
-        dmul[:, 2] = dvals
-        dmul[:, 3] = dvals
         layout = _FrontLayout(
-            station=np.array(station, dtype=np.intp), dmul=dmul, end_sign=np.array(sign)[:, None],
+            station=np.array(station, dtype=np.intp), d_m=np.array(dvals, dtype=np.float64),
+            end_sign=np.array(sign, dtype=np.float64),
             real=np.array(real, dtype=np.intp), first=np.array(first, dtype=np.intp),
             starts=np.array(starts, dtype=np.intp),
         )
@@ -460,26 +467,6 @@ class Camera:
             counts = np.add.reduceat(keep, 2 * bounds[:-1])
             bounds = np.concatenate([[0], np.cumsum(counts)])
         return self._split(p[:, :2] / p[:, 2:3], bounds)
-
-    def _polygons_in_front(self, lay: _FrontLayout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
-        """The same as `_polygons_clipped` for rings wholly in front of the near plane.
-
-        ``xyz`` are the padded vertices. Nothing to clip, so the erosion is done on the
-        projected vertices. A ground region in front of the camera projects with its orientation
-        kept, and every ring runs along its left side forward: in the image each ring turns the
-        same way and its inside lies on the left of the direction of travel, so no per-vertex
-        test of the inward side is needed.
-        """
-        p = xyz[:, :2] / xyz[:, 2:3]
-        t = np.empty_like(p)
-        t[1:-1] = p[2:] - p[:-2]  # central differences, one-sided at the side ends (padding)
-        t[:: len(t) - 1] = 0.0  # the first and last (padding) vertices have no neighbours
-        t *= (_ERODE_FIX / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12))[:, None]
-        p[:, 0] -= t[:, 1]
-        p[:, 1] += t[:, 0]
-        t *= lay.end_sign
-        p += t
-        return self._split(p[lay.real], lay.starts)
 
     def _split(self, uv_px: FloatArray, bounds: NDArray[np.intp]) -> list[NDArray[np.int32] | None]:
         """Fixed-point polygons from projected vertices (clamped far outside the image)."""
@@ -589,6 +576,19 @@ class Camera:
         rows: FloatArray = road.centreline_table[i] + (u - i)[:, None] * road.centreline_steps[i]
         return rows
 
+    def _strip_sides(self, road: Road) -> tuple[float, ...]:
+        """Lateral offsets [m] of the strip sides: asphalt left/right, left line left/right, right
+        line left/right, centre line left/right (remembered for the last road rendered)."""
+        if road is not self._sides_road:
+            h = road.half_width_m
+            left, centre, right = road.marks
+            self._sides = (
+                h, -h, left.left_edge_d_m, left.right_edge_d_m, right.left_edge_d_m, right.right_edge_d_m,
+                centre.left_edge_d_m, centre.right_edge_d_m,
+            )  # fmt: skip
+            self._sides_road = road
+        return self._sides
+
     def _scene_in_front(
         self, road: Road, px: float, py: float, yaw: float, s_hint: float
     ) -> list[NDArray[np.int32] | None] | None:
@@ -604,12 +604,7 @@ class Camera:
         s_c, tan_e = start
         grid = s_hint + self._offsets
         n = len(grid)
-        h = road.half_width_m
-        left, centre, right = road.marks
-        d_sides = (
-            h, -h, left.left_edge_d_m, left.right_edge_d_m, right.left_edge_d_m, right.right_edge_d_m,
-            centre.left_edge_d_m, centre.right_edge_d_m,
-        )
+        d_sides = self._strip_sides(road)
         # first order: the point at offset d has the centre point's forward distance d tan(e) on
         firsts = [s_c + d * tan_e for d in d_sides[:6]]
         if not road.closed and (min(firsts) < 0.0 or float(grid[-1]) > road.length_m):
@@ -622,12 +617,22 @@ class Camera:
         parts = [grid, np.array(firsts)]
         if dashes:
             parts.append((np.array(dashes) @ self._dash_weights(m)).ravel())
-        rows = self._rows(road, np.concatenate(parts))
-        xyz = (rows[lay.station] * lay.dmul) @ self._fill_matrix(px, py, yaw)
-        z = xyz[:, 2]
-        if z.min() < _NEAR_M or z[lay.first].max() > self._front_max_z:
+        stations = np.concatenate(parts)
+        nv = len(lay.station)
+        if self._xyz_buf.shape[0] < nv:
+            self._xyz_buf = np.empty((2 * nv, 3))
+            self._uv_buf = np.empty((2 * nv, 2))
+        pts = np.empty((len(lay.real), 2), dtype=np.int32)
+        z_min, z_first = front_polygons(
+            stations, road.centreline_table, road.centreline_steps, 1.0 / road.ds_m, road.length_m,
+            road.closed, lay.station, lay.d_m, lay.end_sign, lay.real, lay.first,
+            px, py, yaw, self._ground_to_fill, self._fill_const, _ERODE_FIX, self._lim_fix, self._xyz_buf,
+            self._uv_buf, pts,
+        )  # fmt: skip
+        if z_min < _NEAR_M or z_first > self._front_max_z:
             return None
-        return self._polygons_in_front(lay, xyz)
+        b = lay.starts.tolist()
+        return [pts[b[r] : b[r + 1]] if b[r + 1] - b[r] >= 3 else None for r in range(len(b) - 1)]
 
     def _scene_clipped(
         self, road: Road, px: float, py: float, yaw: float, s_hint: float

@@ -196,3 +196,53 @@ def test_every_render_returns_a_new_frame() -> None:
     assert not np.shares_memory(first, second)
     np.testing.assert_array_equal(first, kept)  # a later render does not overwrite an earlier frame
     assert not np.array_equal(first, second)
+
+
+def _front_reference(args: tuple) -> tuple[float, float, np.ndarray]:  # type: ignore[type-arg]
+    """The in-front geometry as plain numpy, from `front_polygons`'s own arguments."""
+    (stations, table, steps, inv_ds, length, closed, station, d_m, sign, real, first, px, py, yaw,
+     g2f, const, erode, lim) = args[:18]  # fmt: skip
+    s = np.mod(stations, length) if closed else stations
+    u = s * inv_ds
+    i = np.clip(u.astype(np.intp), 0, len(table) - 2)
+    rows = (table[i] + (u - i)[:, None] * steps[i])[station]
+    rows[:, 2:4] *= d_m[:, None]
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    ground = np.array([[cy, -sy], [sy, cy], [sy, cy], [-cy, sy], [-(px * cy + py * sy), px * sy - py * cy]])
+    fill = ground @ g2f
+    fill[4] += const
+    xyz = rows @ fill
+    p = xyz[:, :2] / xyz[:, 2:3]
+    t = np.zeros_like(p)
+    t[1:-1] = p[2:] - p[:-2]
+    t *= (erode / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12))[:, None]
+    q = p + np.stack([-t[:, 1], t[:, 0]], axis=1) + sign[:, None] * t
+    return float(xyz[:, 2].min()), float(xyz[first, 2].max()), np.rint(np.clip(q[real], -lim, lim)).astype(np.int32)
+
+
+def test_compiled_in_front_geometry_matches_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every polygon vertex of the usual rendering path (stations -> road points -> projection
+    -> erosion, dash ends included -> fixed point) is what the numpy formulation gives, within
+    one fixed-point unit (1/16 supersampled pixel: sums in another order)."""
+    import simulator_pc.camera as camera_module
+
+    compiled = camera_module.front_polygons
+    checked = []
+
+    def spy(*args: object) -> tuple[float, float]:
+        z_min, z_first = compiled(*args)  # type: ignore[arg-type]
+        ref_min, ref_first, ref_pts = _front_reference(args)
+        out = args[-1]
+        assert isinstance(out, np.ndarray)
+        assert z_min == pytest.approx(ref_min, abs=1e-9) and z_first == pytest.approx(ref_first, abs=1e-9)
+        assert np.abs(out.astype(int) - ref_pts).max() <= 1
+        checked.append(len(out))
+        return z_min, z_first
+
+    monkeypatch.setattr(camera_module, "front_polygons", spy)
+    cam = Camera()
+    for track, s, d, dyaw in POSES[:3] + [("gentle", 0.5, 0.3, 0.0), ("twisty", 399.0, 1.2, -0.1)]:
+        road = builtin_track(track)
+        x, y = road.to_world(s, d)
+        cam.render(road, float(x), float(y), float(road.heading_at(s)) + dyaw)
+    assert len(checked) == 5 and min(checked) > 50
