@@ -130,7 +130,7 @@ def window_search(  # pragma: no cover - compiled
             a_lo[m, r] = gap[r] + flank[r] - xl
             if use[m, r]:
                 a_hi[m, r] = min(xh, W - stripe[r] - gap[r] - flank[r]) - xl
-                n = max(n, xh - xl + 1)
+                n = max(n, int(xh - xl + 1))
     if n <= 2:
         return n, 0
     n_peaks = 0
@@ -180,7 +180,7 @@ def window_search(  # pragma: no cover - compiled
             # edges: the box derivative's strongest response on each side of the stripe,
             # side 0 rising (to the left), side 1 falling (to the right)
             k = op[r]
-            c_int = np.int64(np.rint(centre0))
+            c_int = int(np.rint(centre0))
             e1 = e2 = m1 = m2 = 0.0
             for side in range(2):
                 sign = 1.0 if side == 0 else -1.0
@@ -575,7 +575,7 @@ def predict_columns(  # pragma: no cover - compiled
 def _column_bin(u: float, bins: int, width_px: int) -> int:  # pragma: no cover - compiled
     """`MarkStatistics.column_bin` of one column u [px] (0 where u is not finite)."""
     v = u if np.isfinite(u) else 0.0
-    return min(max(np.int64(v * (bins / width_px)), 0), bins - 1)
+    return min(max(int(v * (bins / width_px)), 0), bins - 1)
 
 
 @njit(
@@ -644,3 +644,63 @@ def resolve_picks(  # pragma: no cover - compiled
             if valid[m, r]:
                 left += 1
     return left
+
+
+@njit(
+    "void(float64[:, :, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, :, :, ::1], float64[:, :, ::1],"
+    " int64, float64, int64)",
+    cache=True,
+    nogil=True,
+)
+def count_statistics(
+    cols: np.ndarray,
+    prev: np.ndarray,
+    prior: np.ndarray,
+    vertical: np.ndarray,
+    temporal: np.ndarray,
+    width_px: int,
+    scale: float,
+    t_range: int,
+) -> None:  # pragma: no cover - compiled
+    """Add F frames of found columns to the mark database's tables (`MarkStatistics.flush`).
+
+    ``cols`` (F, M, R): the columns found (NaN: none); ``prev`` (F, M, R): the previous frame's
+    predicted columns (NaN: none). Per found column u of mark m on row r: ``prior[m, r, bin(u)]``,
+    ``vertical[m, r + 1, bin(u), bin(u')]`` when row r + 1 has u' too, and
+    ``temporal[m, r, rint((u - prev) / scale) + T]`` when that change is within +-T. Counts are
+    whole numbers added one at a time, so the order does not matter: the tables are exactly what
+    ``np.add.at`` gave.
+    """
+    F, M, R = cols.shape
+    B = prior.shape[2]
+    J = temporal.shape[2]
+    for f in range(F):
+        for m in range(M):
+            for r in range(R):
+                u = cols[f, m, r]
+                if not np.isfinite(u):
+                    continue
+                b = _column_bin(u, B, width_px)
+                prior[m, r, b] += 1.0
+                if r + 1 < R:
+                    un = cols[f, m, r + 1]
+                    if np.isfinite(un):
+                        vertical[m, r + 1, b, _column_bin(un, B, width_px)] += 1.0
+                pp = prev[f, m, r]
+                if np.isfinite(pp):
+                    j = np.int64(np.rint((u - pp) / scale)) + t_range
+                    if 0 <= j < J:
+                        temporal[m, r, j] += 1.0
+
+
+@njit("void(float64[:, ::1], float64)", cache=True, nogil=True)
+def halve_full_rows(table: np.ndarray, limit: float) -> None:  # pragma: no cover - compiled
+    """Halve every row of ``table`` whose total exceeds ``limit`` (the database's forgetting)."""
+    K, L = table.shape
+    for k in range(K):
+        total = 0.0
+        for i in range(L):
+            total += table[k, i]
+        if total > limit:
+            for i in range(L):
+                table[k, i] *= 0.5

@@ -424,7 +424,14 @@ def hough_hypotheses(
 
 
 def _kernel_array(a: Any, dtype: Any = np.float64) -> np.ndarray:
-    """``a`` as the compiled kernels take it: C-contiguous, writeable (a copy only if needed)."""
+    """``a`` as the compiled kernels take it: C-contiguous, writeable (a copy only if needed).
+
+    The usual case, an array that already is, returns at once (``np.require`` took ~3 us a
+    call, nine calls a road fit)."""
+    if type(a) is np.ndarray and a.dtype == dtype:
+        flags = a.flags
+        if flags.c_contiguous and flags.writeable:
+            return a
     return np.require(a, dtype=dtype, requirements=("C", "W"))
 
 

@@ -683,21 +683,9 @@ class MarkStatistics:
             cols = np.stack([c for c, _ in self._buffer])  # (F, M, R)
             prev = np.stack([p for _, p in self._buffer])
             self._buffer = []
-            valid = np.isfinite(cols)
-            f_idx, m_idx, r_idx = np.nonzero(valid)
-            u = cols[f_idx, m_idx, r_idx]
-            np.add.at(self.prior, (m_idx, r_idx, self.column_bin(u)), 1.0)
-            below = valid[:, :, :-1] & valid[:, :, 1:]
-            vf, vm, vr = np.nonzero(below)
-            if len(vm):
-                a = self.column_bin(cols[vf, vm, vr])
-                bb = self.column_bin(cols[vf, vm, vr + 1])
-                np.add.at(self.vertical, (vm, vr + 1, a, bb), 1.0)
-            pp = prev[f_idx, m_idx, r_idx]
-            ok = np.isfinite(pp)
-            j = np.rint((u[ok] - pp[ok]) / self.scale).astype(np.int64) + self.range
-            inr = (j >= 0) & (j <= 2 * self.range)
-            np.add.at(self.temporal, (m_idx[ok][inr], r_idx[ok][inr], j[inr]), 1.0)
+            kernels.count_statistics(
+                cols, prev, self.prior, self.vertical, self.temporal, self.width_px, float(self.scale), int(self.range)
+            )
         self.refresh()
 
     def refresh(self) -> None:
@@ -712,15 +700,8 @@ class MarkStatistics:
         self._prior_windows = None
 
     def _forget(self) -> None:
-        for table in (self.prior, self.temporal):
-            tot = table.sum(axis=-1)
-            big = tot > self.forget_count
-            if np.any(big):
-                table[big] *= 0.5
-        tot = self.vertical.sum(axis=-1)
-        big = tot > self.forget_count
-        if np.any(big):
-            self.vertical[big] *= 0.5
+        for table in (self.prior, self.temporal, self.vertical):
+            kernels.halve_full_rows(table.reshape(-1, table.shape[-1]), float(self.forget_count))
 
     @property
     def n_samples(self) -> int:

@@ -190,3 +190,49 @@ def test_a_pick_improbable_above_the_row_below_is_dropped_once_the_table_is_trus
     valid[1, 1] = valid[1, 2] = True
     centre[1, 1], centre[1, 2] = 90.0, 250.0
     assert kernels.resolve_picks(valid, centre, np.ones((M, R)), True, vertical, prior, n_cond, n_prior, W, 1000.0) == 2
+
+
+# --------------------------------------------------------------------------- database counts
+def _count_reference(cols, prev, prior, vertical, temporal, width_px, scale, t_range):  # type: ignore[no-untyped-def]
+    """The tables' counting as numpy's unbuffered np.add.at over all found columns."""
+    B = prior.shape[2]
+
+    def bins(u: np.ndarray) -> np.ndarray:
+        b = (np.where(np.isfinite(u), u, 0.0) * (B / width_px)).astype(np.int64)
+        return np.clip(b, 0, B - 1)
+
+    valid = np.isfinite(cols)
+    f, m, r = np.nonzero(valid)
+    u = cols[f, m, r]
+    np.add.at(prior, (m, r, bins(u)), 1.0)
+    vf, vm, vr = np.nonzero(valid[:, :, :-1] & valid[:, :, 1:])
+    np.add.at(vertical, (vm, vr + 1, bins(cols[vf, vm, vr]), bins(cols[vf, vm, vr + 1])), 1.0)
+    pp = prev[f, m, r]
+    ok = np.isfinite(pp)
+    j = np.rint((u[ok] - pp[ok]) / scale).astype(np.int64) + t_range
+    inr = (j >= 0) & (j <= 2 * t_range)
+    np.add.at(temporal, (m[ok][inr], r[ok][inr], j[inr]), 1.0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**16), frames=st.integers(1, 9), scale=st.sampled_from([1.0, 2.0, 0.7]))
+def test_count_statistics_is_np_add_at(seed: int, frames: int, scale: float) -> None:
+    rng = np.random.default_rng(seed)
+    M, rows, B, T, width = 3, 7, 12, 5, 320
+    cols = rng.uniform(-5.0, width + 5.0, (frames, M, rows))
+    cols[rng.random(cols.shape) < 0.3] = np.nan
+    prev = cols + rng.normal(0.0, 4.0 * scale, cols.shape)  # changes inside and outside +-T
+    prev[rng.random(cols.shape) < 0.2] = np.nan
+    # counts already there are added to, not replaced
+    tables = [rng.integers(0, 3, shape).astype(np.float64) for shape in ((M, rows, B), (M, rows, B, B), (M, rows, 2 * T + 1))]
+    expected = [t.copy() for t in tables]
+    kernels.count_statistics(cols, prev, *tables, width, scale, T)
+    _count_reference(cols, prev, *expected, width, scale, T)
+    for got, want in zip(tables, expected, strict=True):
+        assert np.array_equal(got, want)
+
+
+def test_halve_full_rows() -> None:
+    table = np.array([[3.0, 4.0], [1.0, 1.0], [10.0, 0.0]])
+    kernels.halve_full_rows(table, 5.0)
+    assert np.array_equal(table, [[1.5, 2.0], [1.0, 1.0], [5.0, 0.0]])
