@@ -78,7 +78,7 @@ class RoadEnv(gym.Env[np.ndarray, np.int64]):
 
     def step(self, action: np.int64 | int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         a = int(action)
-        if not self.action_space.contains(a):
+        if not 0 <= a < N_COMMANDS:  # action_space.contains, without its ~10 us of numpy checks
             raise ValueError(f"action must be in 0..{N_COMMANDS - 1}, got {action!r}")
         tel = self.sim.step(self.sim.vehicle.params.command_to_steer_rad(a))
         self._last_obs = self.sim.render()

@@ -66,8 +66,9 @@ def test_leaving_the_road_ends_the_episode() -> None:
 def test_bad_action_is_rejected() -> None:
     env = RoadEnv()
     env.reset(seed=0)
-    with pytest.raises(ValueError):
-        env.step(11)
+    for bad in (11, -1):
+        with pytest.raises(ValueError):
+            env.step(bad)
 
 
 def test_section_timer_and_lap_timer() -> None:
