@@ -773,7 +773,8 @@ class AnalogLink:
 
         # --- camera path: the fixed perspective (with the lines' time-base error and any tear
         # folded into its map) and the defocus, by OpenCV on the BGR / gray picture
-        src = image if image.flags.writeable else image.copy()  # the compiled pass takes writable arrays
+        # the compiled pass takes writable C-contiguous arrays (a view or a read-only frame: a copy)
+        src = image if image.flags.c_contiguous and image.flags.writeable else np.array(image, order="C")
         line_shift = shift if shift is not None else cache.zero_shift
         if cfg.perspective_frac > 0:
             map_x = cache.base_x

@@ -323,3 +323,16 @@ def test_line_jitter_is_what_resampling_gives(monkeypatch: pytest.MonkeyPatch) -
         assert np.abs(out.astype(int) - ref.astype(int)).max() <= 1
         assert np.abs(out.astype(int) - f.astype(int)).max() >= 10  # the lines really moved
     assert max(float(np.abs(s).max()) for s in shifts) > 2.0
+
+
+@pytest.mark.parametrize("preset", ["svideo", "camera-on-monitor"])
+def test_any_memory_layout_gives_the_same_frame(preset: str) -> None:
+    """Views, strided, Fortran-ordered and read-only frames are noised like a plain copy of them
+    (the compiled pass needs C-contiguous writable input: the link copies when they are not)."""
+    img = road_pattern(320, 240, 0.3)
+    locked = img.copy()
+    locked.flags.writeable = False
+    for frame in (img[:, :, 1], img[::2, ::2], np.asfortranarray(img), locked):
+        want = AnalogLink.from_seed(preset, 4).apply(np.ascontiguousarray(frame).copy())[0]
+        got = AnalogLink.from_seed(preset, 4).apply(frame)[0]
+        assert np.array_equal(got, want)
