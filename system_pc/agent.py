@@ -238,12 +238,13 @@ def greedy(q_row: np.ndarray, rng: np.random.Generator | None = None) -> int:
     Ties are broken uniformly at random with ``rng`` (so a fresh all-equal row does not always
     steer sharp left); without ``rng`` the lowest index wins, deterministically.
     """
-    row = np.asarray(q_row)
-    best = row.max()
-    ties = np.flatnonzero(row == best)
-    if ties.size == 1 or rng is None:
-        return int(ties[0])
-    return int(ties[rng.integers(ties.size)])
+    # on Python floats: a row is 11 values, where numpy's per-call overhead is most of the work
+    values = np.asarray(q_row).tolist()
+    best = max(values)
+    ties = [i for i, v in enumerate(values) if v == best]
+    if len(ties) == 1 or rng is None:
+        return ties[0]
+    return ties[int(rng.integers(len(ties)))]
 
 
 def _epsilon_greedy(
@@ -265,9 +266,12 @@ def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) 
 
 def share_weights(distances: np.ndarray, bandwidth: float) -> np.ndarray:
     """Normalised kNN weights ``w_n = exp(-d_n^2/h^2) / sum`` (shift-stable: never all zero)."""
-    d2 = np.square(np.asarray(distances, dtype=np.float64))
-    w = np.exp(-(d2 - d2.min()) / (bandwidth * bandwidth))
-    return w / w.sum()
+    # on Python floats: k_share is a handful of neighbours, where numpy's call overhead dominates
+    d2 = [d * d for d in np.asarray(distances, dtype=np.float64).tolist()]
+    lo, h2 = min(d2), bandwidth * bandwidth
+    w = [math.exp(-(x - lo) / h2) for x in d2]
+    total = sum(w)
+    return np.array([x / total for x in w])
 
 
 def shared_values(q: np.ndarray, ids: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -600,8 +604,11 @@ class Agent:
         weights: np.ndarray | None,
         action: int | None,
         terminal: bool,
+        values: np.ndarray | None = None,
     ) -> float:
-        """TD step (eq. 2-4) on the pending (s, a); ``state``/``action`` is (s', a')."""
+        """TD step (eq. 2-4) on the pending (s, a); ``state``/``action`` is (s', a').
+
+        ``values``: Q~(s', .) when the caller already has it (SARSA chose a' from it)."""
         p = self._pending
         assert p is not None
         cfg = self.config
@@ -629,7 +636,8 @@ class Agent:
             if terminal:
                 q_next = 0.0
             else:
-                values = self._values(state, ids, weights)
+                if values is None:
+                    values = self._values(state, ids, weights)
                 q_next = float(values[action]) if cfg.method == "sarsa" else float(values.max())
             p_ids = np.array([p.state]) if p.ids is None else p.ids
             p_w = np.ones(1) if p.weights is None else p.weights
@@ -683,8 +691,9 @@ class Agent:
                 action = self._choose(self._values(state, ids, weights))
             elif self.config.method == "sarsa":
                 # SARSA: choose a' first, then bootstrap on Q(s', a') (eq. 3)
-                action = self._choose(self._values(state, ids, weights))
-                self._update(reward, state, ids, weights, action, terminal=False)
+                values = self._values(state, ids, weights)
+                action = self._choose(values)
+                self._update(reward, state, ids, weights, action, terminal=False, values=values)
             else:
                 self._update(reward, state, ids, weights, None, terminal=False)
                 action = self._choose(self._values(state, ids, weights))

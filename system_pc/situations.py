@@ -175,7 +175,7 @@ class SituationDatabase:
             raise LearningError(f"situation vector is not numeric: {exc}") from None
         if q.shape != (self.config.dim,):
             raise LearningError(f"situation vector must have {self.config.dim} values, got {q.size}")
-        if not np.all(np.isfinite(q)):
+        if not np.isfinite(q).all():
             raise LearningError("situation vector holds NaN or infinite values")
         return q
 
