@@ -704,3 +704,120 @@ def halve_full_rows(table: np.ndarray, limit: float) -> None:  # pragma: no cove
         if total > limit:
             for i in range(L):
                 table[k, i] *= 0.5
+
+
+@njit(
+    "int64(boolean[:, ::1], float64[:, ::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1],"
+    " float64[::1], float64[::1], int64[::1], int64[::1], float64[::1], float64[::1], float64[::1], float64[::1])",
+    cache=True,
+    nogil=True,
+)
+def pick_points(
+    valid: np.ndarray,
+    centre: np.ndarray,
+    gc: np.ndarray,
+    g0x: np.ndarray,
+    g1x: np.ndarray,
+    g0y: np.ndarray,
+    g1y: np.ndarray,
+    sigma_m: np.ndarray,
+    offsets: np.ndarray,
+    mi: np.ndarray,
+    ri: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    sig: np.ndarray,
+    offs: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The guided search's picks as fit points, in ``np.nonzero(valid)`` order; returns n.
+
+    A pick of mark m at column u on scan row r lies on the ground at ((g0x + u g1x) / (1 + gc u),
+    (g0y + u g1y) / (1 + gc u)) (the row's homography, `CameraModel`); it carries the row's
+    lateral uncertainty and the mark's offset. Outputs (mi, ri, x, y, sig, offs) need room for
+    every (m, r); the same arithmetic as the numpy form, so the same bits.
+    """
+    M, R = valid.shape
+    n = 0
+    for m in range(M):
+        for r in range(R):
+            if valid[m, r]:
+                u = centre[m, r]
+                den = 1.0 + gc[r] * u
+                mi[n] = m
+                ri[n] = r
+                x[n] = (g0x[r] + u * g1x[r]) / den
+                y[n] = (g0y[r] + u * g1y[r]) / den
+                sig[n] = sigma_m[r]
+                offs[n] = offsets[m]
+                n += 1
+    return n
+
+
+@njit(
+    "Tuple((int64, int64, float64))(float64[::1], float64[::1], float64[::1], float64[::1], float64[:, ::1],"
+    " float64[::1], float64[::1], float64[:, ::1], float64[::1], float64[::1], int64[::1], int64[::1], int64,"
+    " float64, float64, float64[::1], float64[::1], boolean[::1], boolean[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def gated_fit(
+    x: np.ndarray,
+    y: np.ndarray,
+    offset: np.ndarray,
+    sigma_m: np.ndarray,
+    basis: np.ndarray,
+    init: np.ndarray,
+    mu: np.ndarray,
+    lam: np.ndarray,
+    lim: np.ndarray,
+    gate_m: np.ndarray,
+    mi: np.ndarray,
+    ri: np.ndarray,
+    min_points: int,
+    huber: float,
+    tukey: float,
+    p_out: np.ndarray,
+    f_out: np.ndarray,
+    inl_pts: np.ndarray,
+    inl: np.ndarray,
+) -> tuple[int, int, float]:  # pragma: no cover - compiled
+    """The guided search's road fit: fit all points (2 iterations from ``init``), gate them by
+    their row's ``gate_m``, refit on the inliers (1 iteration) when any fell out.
+
+    Returns (inliers, rows with an inlier, weighted residual RMS [m] of the inliers); with fewer
+    than ``min_points`` inliers it stops after the gate (rows 0, RMS NaN). Out: the parameters,
+    the residuals of every point at them, the inlier flags per point and as (M, R) ``inl``. The
+    refit runs `fit_single` on the same arrays with the outliers inactive: the same sums in the
+    same order as a fit on the inliers alone.
+    """
+    n = x.shape[0]
+    active = np.ones(n, dtype=np.bool_)
+    fit_single(x, y, offset, sigma_m, active, basis, init, mu, lam, lim, 2, huber, tukey, p_out, f_out)
+    n_inl = 0
+    for i in range(n):
+        ok = abs(f_out[i]) <= gate_m[ri[i]]
+        inl_pts[i] = ok
+        if ok:
+            n_inl += 1
+    inl[:, :] = False
+    if n_inl < min_points:
+        return n_inl, 0, np.nan
+    if n_inl < n:
+        start = p_out.copy()
+        fit_single(x, y, offset, sigma_m, inl_pts, basis, start, mu, lam, lim, 1, huber, tukey, p_out, f_out)
+    sw = 0.0
+    swff = 0.0
+    for i in range(n):
+        if inl_pts[i]:
+            inl[mi[i], ri[i]] = True
+            w = 1.0 / sigma_m[i] ** 2
+            sw += w
+            swff += w * f_out[i] * f_out[i]
+    M, R = inl.shape
+    n_rows = 0
+    for r in range(R):
+        for m in range(M):
+            if inl[m, r]:
+                n_rows += 1
+                break
+    return n_inl, n_rows, math.sqrt(swff / sw)

@@ -473,6 +473,42 @@ def fit_single(
     return p, f
 
 
+def fit_gated(
+    x: FloatArray,
+    y: FloatArray,
+    offset: FloatArray,
+    sigma_m: FloatArray,
+    basis: FloatArray,
+    init: FloatArray,
+    prior: tuple[FloatArray, FloatArray],
+    gate_m: FloatArray,
+    mark: NDArray[np.int64],
+    row: NDArray[np.int64],
+    inliers: NDArray[np.bool_],
+    *,
+    min_points: int,
+    huber: float = 2.0,
+    tukey: float = 4.5,
+) -> tuple[FloatArray, FloatArray, NDArray[np.bool_], int, int, float]:
+    """The guided search's gated fit (`kernels.gated_fit`): `fit_single` over all points (2
+    iterations), the gate ``gate_m[row]``, a 1-iteration refit on the inliers when any fell out.
+
+    ``inliers`` (M, R) is filled with the inlier picks. Returns (params, residuals of every
+    point, inlier flag per point, inliers, rows with an inlier, weighted residual RMS of the
+    inliers [m]); with fewer than ``min_points`` inliers the fit stops after the gate.
+    """
+    p = np.empty(len(init))
+    f = np.empty(len(x))
+    flags = np.empty(len(x), dtype=bool)
+    mu, lam = prior
+    k = _kernel_array
+    n_inl, n_rows, rms = kernels.gated_fit(
+        k(x), k(y), k(offset), k(sigma_m), k(basis), k(init), k(mu), k(lam), _limits(len(p)), k(gate_m),
+        mark, row, int(min_points), float(huber), float(tukey), p, f, flags, inliers,
+    )  # fmt: skip
+    return p, f, flags, int(n_inl), int(n_rows), float(rms)
+
+
 def predict_rows(
     params: FloatArray, offsets: FloatArray, g0: FloatArray, g1: FloatArray, row_basis: FloatArray
 ) -> FloatArray:

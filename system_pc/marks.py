@@ -55,8 +55,8 @@ from system_pc.lane_model import (
     LaneFit,
     LaneGeometry,
     RowPredictor,
+    fit_gated,
     fit_lane,
-    fit_single,
     hough_hypotheses,
     mark_distance,
     predict_columns,
@@ -861,6 +861,12 @@ class MarkDetector:
         self._solid_col = self._solid[:, None]
         self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
         self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
+        self._gc = np.ascontiguousarray(g.gc, dtype=np.float64)
+        # the guided search's fit points (mark, row, x, y, sigma, offset), room for every (m, r)
+        n_cells = M * R
+        self._pick_marks = np.empty(n_cells, dtype=np.int64)
+        self._pick_rows = np.empty(n_cells, dtype=np.int64)
+        self._pick_values = tuple(np.empty(n_cells) for _ in range(4))
         self._param_limits = 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])
         self._rows = RowPredictor(self._offsets, g.g0, g.g1, g.row_basis) if g.row_basis is not None else None
         self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
@@ -1176,38 +1182,27 @@ class MarkDetector:
         if n_left < cfg.min_points:
             self._track_fail = "vertical"
             return None
-        # fit from the previous frame's road, on the picks
-        mi, ri_ = np.nonzero(valid)
-        u = centre[mi, ri_]
-        den = 1.0 + g.gc[ri_] * u
-        px = (self._g0x[ri_] + u * self._g1x[ri_]) / den
-        py = (self._g0y[ri_] + u * self._g1y[ri_]) / den
-        sig = self._sigma_m[ri_]
-        offs_m = self._offsets[mi]
+        # fit from the previous frame's road, on the picks (points and gated fit compiled)
+        n_pts = kernels.pick_points(
+            valid, centre, self._gc, self._g0x, self._g1x, self._g0y, self._g1y, self._sigma_m, self._offsets,
+            self._pick_marks, self._pick_rows, *self._pick_values,
+        )  # fmt: skip
+        mi, ri_ = self._pick_marks[:n_pts], self._pick_rows[:n_pts]
+        px, py, sig, offs_m = (a[:n_pts] for a in self._pick_values)
         basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)
-        if seeded:
-            prior = self._cold_prior
-            params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
-        else:
-            prior = self._priors(True)
-            params, f = fit_single(px, py, offs_m, sig, basis, self._prev_fit.params, prior, iterations=2)
-        inl_pts = np.abs(f) <= self._gate_m[ri_]
-        n_inl = int(np.count_nonzero(inl_pts))
+        prior = self._cold_prior if seeded else self._priors(True)
+        inl = np.empty(valid.shape, dtype=bool)
+        params, _, _, n_inl, n_rows, rms = fit_gated(
+            px, py, offs_m, sig, basis, self._prev_fit.params, prior, self._gate_m, mi, ri_, inl,
+            min_points=cfg.min_points,
+        )  # fmt: skip
         if n_inl < cfg.min_points:
             self._track_fail = "inliers"
             return None
-        all_in = n_inl == len(inl_pts)
-        if not all_in:
-            params, f = fit_single(
-                px[inl_pts], py[inl_pts], offs_m[inl_pts], sig[inl_pts], basis[inl_pts], params, prior, iterations=1,
-            )
-        inl = np.zeros(valid.shape, dtype=bool)
-        inl[mi[inl_pts], ri_[inl_pts]] = True
         if self._rows is not None:
             pred = self._rows.predict(params)
         else:
             pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)
-        n_rows = int(np.count_nonzero(inl.any(axis=0)))
         confidence = self._confidence(inl, pred, valid, n_inl)
         if not self._acceptable_counts(params, n_inl, n_rows, confidence):
             self._track_fail = "fit"
@@ -1215,8 +1210,6 @@ class MarkDetector:
         if seeded and (confidence < cfg.seed_min_confidence or n_inl < 2 * cfg.min_points or not self._seed_layout(inl)):
             self._track_fail = "seed"
             return None
-        w = 1.0 / sig[inl_pts] ** 2
-        rms = math.sqrt(float(np.sum(w * f * f)) / float(np.sum(w)))
         pl = params.tolist()
         fit = LaneFit(pl[0], pl[1], pl[2], rms, n_inl, n_rows, tuple(pl[2:]))
         cols = np.where(inl, centre, np.nan)

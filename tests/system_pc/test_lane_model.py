@@ -15,6 +15,7 @@ from system_pc.lane_model import (
     CurvatureProfile,
     HoughGrid,
     LaneGeometry,
+    fit_gated,
     fit_lane,
     fit_single,
     hough_hypotheses,
@@ -186,3 +187,44 @@ def test_predicted_columns_lie_on_their_mark_with_a_yawed_camera(d: float, psi: 
     o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
     f = mark_distance(params, x[ok], y[ok], o[ok], PROFILE)
     np.testing.assert_allclose(f, 0.0, atol=2e-3)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**16), n_outliers=st.integers(0, 6))
+def test_gated_fit_is_fit_gate_refit(seed: int, n_outliers: int) -> None:
+    """`fit_gated` = fit_single on all points, the row gate, fit_single on the inliers: the same
+    parameters bit for bit, the inliers flagged per point and per (mark, row), their RMS."""
+    rng = np.random.default_rng(seed)
+    M, R = 3, 12
+    mark, row = (a.ravel() for a in np.meshgrid(np.arange(M), np.arange(R), indexing="ij"))
+    keep = rng.random(M * R) < 0.8
+    mark, row = mark[keep].astype(np.int64), row[keep].astype(np.int64)
+    dist = 4.0 + 2.5 * row.astype(float)
+    x = dist
+    truth = np.array([0.3, 0.02, 0.004, 0.006, 0.008, 0.005, 0.0])
+    y = LANE.offsets_m[mark] - truth[0] - truth[1] * x + 0.5 * 0.005 * x**2 + rng.normal(0.0, 0.02, len(x))
+    bad = rng.choice(len(x), size=min(n_outliers, len(x)), replace=False)
+    y[bad] += rng.choice([-1.0, 1.0], size=len(bad)) * rng.uniform(0.8, 1.6, size=len(bad))  # a neighbouring mark
+    offs, sig = LANE.offsets_m[mark], np.full(len(x), 0.03)
+    basis = PROFILE.basis(x)
+    prior = PROFILE.prior(0.0, 0.005, 0.036, 0.01)
+    gate = np.full(R, 0.35)
+    inl = np.empty((M, R), dtype=bool)
+    p, f, flags, n_inl, n_rows, rms = fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, gate, mark, row, inl, min_points=6)
+    p1, f1 = fit_single(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, iterations=2)
+    want = np.abs(f1) <= gate[row]
+    assert np.array_equal(flags, want) and n_inl == int(want.sum())
+    assert len(bad) == 0 or not want[bad].all()  # the gate removed outliers
+    if n_inl < 6:
+        return
+    if not want.all():
+        p1, f1 = fit_single(x[want], y[want], offs[want], sig[want], basis[want], p1, prior, iterations=1)
+    else:
+        f1 = f1[want]
+    assert np.array_equal(p, p1)
+    np.testing.assert_array_equal(f[flags], f1)
+    expected = np.zeros((M, R), dtype=bool)
+    expected[mark[want], row[want]] = True
+    assert np.array_equal(inl, expected) and n_rows == int(expected.any(axis=0).sum())
+    w = 1.0 / sig[want] ** 2
+    assert rms == pytest.approx(math.sqrt(float(np.sum(w * f1 * f1)) / float(np.sum(w))), rel=1e-12)
