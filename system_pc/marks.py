@@ -669,7 +669,7 @@ class MarkStatistics:
         Frames are buffered and counted in batches of ``refresh_every`` (one vectorised update
         instead of one per frame); `flush` applies the buffer at once (done before persisting).
         """
-        if not np.any(valid):
+        if not valid.any():
             return
         prev = np.full(columns.shape, np.nan) if predicted_prev is None else predicted_prev
         self._buffer.append((np.where(valid, columns, np.nan), prev))
@@ -868,6 +868,7 @@ class MarkDetector:
         self._pick_rows = np.empty(n_cells, dtype=np.int64)
         self._pick_values = tuple(np.empty(n_cells) for _ in range(4))
         self._param_limits = 0.999 * np.array([self.lane.lane_width_m + 3.0, 0.8, 0.1])
+        self._param_limits_list: list[float] = self._param_limits.tolist()
         self._rows = RowPredictor(self._offsets, g.g0, g.g1, g.row_basis) if g.row_basis is not None else None
         self.counters = {"frames": 0, "guided": 0, "full_search": 0, "lost": 0}
         self.last_trigger = "start"
@@ -1130,7 +1131,7 @@ class MarkDetector:
         W = g.width_px
         assert self._prev_pred is not None and self._prev_fit is not None
         prev = self._prev_pred
-        use = np.isfinite(prev) & (prev >= -4.0) & (prev <= W + 4.0)
+        use = (prev >= -4.0) & (prev <= W + 4.0)  # False where NaN
         if seeded:
             prior_prob = stats.prior_windows()[4]
             lo, hi, prob = self._gate_lo, self._gate_hi, None
@@ -1300,7 +1301,7 @@ class MarkDetector:
             n_points >= self.config.min_points
             and n_rows >= self.config.min_rows
             and confidence >= 0.3
-            and bool(np.all(np.abs(params[:3]) < self._param_limits))
+            and all(abs(v) < lim for v, lim in zip(params[:3].tolist(), self._param_limits_list, strict=True))
         )
 
     def _finish(
