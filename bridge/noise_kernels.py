@@ -65,21 +65,20 @@ def _blur(src: np.ndarray, dst: np.ndarray, taps: np.ndarray) -> None:  # pragma
         for x in range(w):
             dst[x] = _blur_at(src, taps, x)
         return
-    if half == 0:
-        t0 = taps[0]
-        for x in range(w):
-            dst[x] = t0 * src[x]
-    elif half == 1:  # the usual case (320-768 px): one multiply-add pair per sample
-        a = taps[0]
-        m = taps[1]
-        for x in range(1, w - 1):
-            dst[x] = a * (src[x - 1] + src[x + 1]) + m * src[x]
-    else:
-        for x in range(half, w - half):
-            acc = taps[half] * src[x]
-            for t in range(1, half + 1):
-                acc += taps[half + t] * (src[x - t] + src[x + t])
-            dst[x] = acc
+    # The interior, one tap at a time over slices (indices from 0 up: the loops compile to
+    # vector code; a per-sample loop over the taps measured ~10x slower for 9 taps at 640 px).
+    n = w - 2 * half
+    d = dst[half : half + n]
+    c = src[half : half + n]
+    t0 = taps[half]
+    for i in range(n):
+        d[i] = t0 * c[i]
+    for t in range(1, half + 1):
+        wt = taps[half + t]
+        lo = src[half - t : half - t + n]
+        hi = src[half + t : half + t + n]
+        for i in range(n):
+            d[i] += wt * (lo[i] + hi[i])
     for i in range(half):
         dst[i] = _blur_at(src, taps, i)
         dst[w - 1 - i] = _blur_at(src, taps, w - 1 - i)
