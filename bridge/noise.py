@@ -45,7 +45,7 @@ Steps 1 (without perspective) and 3-6 run as one compiled pass over the frame
 (`bridge.noise_kernels.analog_pass`): the chain of nine OpenCV calls it replaced spent most of
 its time moving whole frames between scratch buffers and in per-call overhead (``svideo``
 320x240: gray 274-363 us -> ~90 us, BGR ~510 -> ~280 us a frame, Python's random draws
-included). Python draws every random quantity of a frame (in a fixed order, from the link's
+included; 640x480 BGR 2.2 -> 1.1 ms). Python draws every random quantity of a frame (in a fixed order, from the link's
 generator) and keeps the scratch buffers per size (fresh arrays per step cost page faults);
 low-pass kernels and the wander's sin/cos basis are cached per size; effect bits are plain
 ints (IntFlag arithmetic cost ~5 us a step). bench/video_link.py prints the figures (wall
