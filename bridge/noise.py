@@ -685,35 +685,35 @@ class AnalogLink:
         colour = image.ndim == 3
         cache = self._size_cache(h, w, 3 if colour else 1)
 
-        # --- per-frame random draws: one block of normals and one of uniforms a frame, whatever
-        # the config uses (fixed order: reproducible; each generator call costs microseconds);
-        # the rare tear and dropout draw their details on top. Normals: line jitter (h), wander
-        # amplitudes (2), drift of gain and offset (2), flicker, band phase; uniforms: wander
-        # phases (2), tear and dropout tests, noise bank offsets (luma, chroma).
+        # --- per-frame random draws (fixed order, one call where possible: reproducible and cheap).
         # Effect bits are collected as a plain int: IntFlag arithmetic costs microseconds a step.
-        z = rng.standard_normal(h + 6, dtype=np.float32)
-        zt = z[h:].tolist()
-        uu = rng.random(6).tolist()
         eff = 0
         shift: np.ndarray | None = None
         if cfg.jitter_rms_px > 0 or cfg.jitter_wander_px > 0:
+            z = rng.standard_normal(h + 2, dtype=np.float32)
+            u = rng.random(2)
             shift = z[:h] * np.float32(cfg.jitter_rms_px)
             if cfg.jitter_wander_px > 0:
                 # Slow time-base wander along the frame: two low-order sinusoids of random
                 # amplitude and phase (a skewing, bending picture), RMS = jitter_wander_px:
-                # a z0 sin(2 pi (t + u0)) + b z1 sin(2 pi (2t + u1)), expanded over the cached
-                # sin/cos basis of the rows (one matrix product instead of two np.sin).
-                amp0 = cfg.jitter_wander_px * zt[0]
-                amp1 = cfg.jitter_wander_px * zt[1]
-                p0, p1 = 2 * math.pi * uu[0], 2 * math.pi * uu[1]
+                # a z[h] sin(2 pi (t + u0)) + b z[h+1] sin(2 pi (2t + u1)), expanded over the
+                # cached sin/cos basis of the rows (one matrix product instead of two np.sin).
+                amp0 = cfg.jitter_wander_px * float(z[h])
+                amp1 = cfg.jitter_wander_px * float(z[h + 1])
+                p0, p1 = 2 * math.pi * float(u[0]), 2 * math.pi * float(u[1])
                 coef = np.array(
-                    [amp0 * math.cos(p0), amp0 * math.sin(p0), amp1 * math.cos(p1), amp1 * math.sin(p1)],
+                    [
+                        amp0 * math.cos(p0),
+                        amp0 * math.sin(p0),
+                        amp1 * math.cos(p1),
+                        amp1 * math.sin(p1),
+                    ],
                     dtype=np.float32,
                 )
                 shift += cache.wander_basis @ coef
             eff |= _LINE_JITTER
         tear_row = -1
-        if cfg.tear_prob > 0 and uu[2] < cfg.tear_prob:
+        if cfg.tear_prob > 0 and rng.random() < cfg.tear_prob:
             tear_row = int(rng.integers(h // 8, h))
             amount = (
                 cfg.tear_shift_frac
@@ -731,13 +731,14 @@ class AnalogLink:
         if cfg.drift_gain_rel > 0 or cfg.drift_offset_levels > 0:
             a = math.exp(-1.0 / cfg.drift_time_const_frames)
             sq = math.sqrt(1.0 - a * a)
-            self._gain_x = a * self._gain_x + sq * cfg.drift_gain_rel * zt[2]
-            self._offset_x = a * self._offset_x + sq * cfg.drift_offset_levels * zt[3]
+            zg, zo = rng.standard_normal(2)
+            self._gain_x = a * self._gain_x + sq * cfg.drift_gain_rel * float(zg)
+            self._offset_x = a * self._offset_x + sq * cfg.drift_offset_levels * float(zo)
             gain *= 1.0 + self._gain_x
             offset += self._offset_x
             eff |= _DRIFT
         if cfg.flicker_rel > 0:
-            gain *= 1.0 + cfg.flicker_rel * zt[4]
+            gain *= 1.0 + cfg.flicker_rel * float(rng.standard_normal())
             eff |= _FLICKER
         gain = max(gain, 0.05)
         line_gain = buf.line_gain
@@ -745,7 +746,7 @@ class AnalogLink:
             self._band_phase = (
                 self._band_phase
                 + cfg.band_speed_cycles_per_frame
-                + 0.005 * zt[5]
+                + 0.005 * float(rng.standard_normal())
             ) % 1.0
             period = cfg.band_period_frac * h
             np.multiply(cache.rows, np.float32(1.0 / period), out=line_gain)
@@ -759,13 +760,13 @@ class AnalogLink:
             line_gain.fill(gain)
         noise_off = 0
         if cache.luma_bank.size:
-            noise_off = min(int(uu[4] * (h * w)), h * w - 1)
+            noise_off = int(rng.integers(0, h * w))
             eff |= _NOISE
         chroma_off = 0
         if cache.chroma_bank.size and colour:
-            chroma_off = min(int(uu[5] * (h * w)), h * w - 1)
+            chroma_off = int(rng.integers(0, h * w))
         dropout_rows: np.ndarray | None = None
-        if cfg.dropout_prob > 0 and uu[3] < cfg.dropout_prob:
+        if cfg.dropout_prob > 0 and rng.random() < cfg.dropout_prob:
             k = int(rng.integers(1, cfg.dropout_max_lines + 1))
             dropout_rows = rng.integers(0, h, size=k)
             eff |= _DROPOUT
