@@ -21,10 +21,12 @@ after each stage), so results differ from it by a level here and there.
 `tests/bridge/test_noise_kernels.py` checks each step against an independent numpy / OpenCV
 form (``cv2.remap``, ``np.convolve``, ``cv2.cvtColor``, hand-computed photometry) and
 `tests/bridge/test_noise.py` the effects themselves (bandwidths, noise sigma, combing, field
-doubling). ``svideo`` at 320x240: ~60 us gray, ~225 us BGR a frame (the OpenCV chain it replaced:
-~180 / ~400 us, plus its Python). Compiled for its one signature when this module is imported and
-cached next to it, like `system_pc.kernels`; ``nogil`` so the simulator's link threads run
-meanwhile.
+doubling). ``svideo`` at 320x240, this pass alone: ~60 us gray, ~225 us BGR a frame (the OpenCV
+chain it replaced: ~180 / ~400 us, plus its Python). Compiled for its one signature when this
+module is imported and cached next to it, like `system_pc.kernels`; ``nogil`` so the simulator's
+link threads run meanwhile. The only fast-math licences are no NaN / inf / signed zero (for
+vector min / max): no fused multiply-adds or reordered sums, so a seed gives the same frames
+on any x86-64 CPU the kernel is compiled for, not only on this one.
 """
 
 from __future__ import annotations
@@ -45,7 +47,7 @@ _SIGNATURE = (
 )
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=True)
+@njit(cache=True, nogil=True, inline="always", fastmath={"nnan", "ninf", "nsz"})
 def _blur_at(src: np.ndarray, taps: np.ndarray, x: int) -> np.float32:  # pragma: no cover
     """The filtered value at x, reading clamped (replicated) neighbours."""
     w = src.shape[0]
@@ -56,7 +58,7 @@ def _blur_at(src: np.ndarray, taps: np.ndarray, x: int) -> np.float32:  # pragma
     return acc
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=True)
+@njit(cache=True, nogil=True, inline="always", fastmath={"nnan", "ninf", "nsz"})
 def _blur(src: np.ndarray, dst: np.ndarray, taps: np.ndarray) -> None:  # pragma: no cover
     """dst = src convolved with the symmetric ``taps`` (odd length), replicated border."""
     w = src.shape[0]
@@ -84,7 +86,7 @@ def _blur(src: np.ndarray, dst: np.ndarray, taps: np.ndarray) -> None:  # pragma
         dst[w - 1 - i] = _blur_at(src, taps, w - 1 - i)
 
 
-@njit(cache=True, nogil=True, inline="always", fastmath=True)
+@njit(cache=True, nogil=True, inline="always", fastmath={"nnan", "ninf", "nsz"})
 def _move(src: np.ndarray, dst: np.ndarray, k0: int, f: float | np.float32) -> None:  # pragma: no cover
     """dst[x] = src at x + k0 + f, linear interpolation, replicated border."""
     w = src.shape[0]
@@ -107,7 +109,7 @@ def _move(src: np.ndarray, dst: np.ndarray, k0: int, f: float | np.float32) -> N
         dst[x] = src[i0] + f * (src[i1] - src[i0])
 
 
-@njit(_SIGNATURE, cache=True, nogil=True, fastmath=True)
+@njit(_SIGNATURE, cache=True, nogil=True, fastmath={"nnan", "ninf", "nsz"})
 def analog_pass(
     src: np.ndarray,
     h: int,

@@ -647,7 +647,7 @@ def resolve_picks(  # pragma: no cover - compiled
 
 
 @njit(
-    "void(float64[:, :, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, :, :, ::1], float64[:, :, ::1],"
+    "boolean(float64[:, :, ::1], float64[:, :, ::1], float64[:, :, ::1], float64[:, :, :, ::1], float64[:, :, ::1],"
     " int64, float64, int64)",
     cache=True,
     nogil=True,
@@ -661,8 +661,11 @@ def count_statistics(
     width_px: int,
     scale: float,
     t_range: int,
-) -> None:  # pragma: no cover - compiled
+) -> bool:  # pragma: no cover - compiled
     """Add F frames of found columns to the mark database's tables (`MarkStatistics.flush`).
+
+    False (and nothing counted) when the shapes do not fit together: the tables are indexed
+    unchecked below.
 
     ``cols`` (F, M, R): the columns found (NaN: none); ``prev`` (F, M, R): the previous frame's
     predicted columns (NaN: none). Per found column u of mark m on row r: ``prior[m, r, bin(u)]``,
@@ -674,6 +677,13 @@ def count_statistics(
     F, M, R = cols.shape
     B = prior.shape[2]
     J = temporal.shape[2]
+    if (
+        prev.shape != cols.shape
+        or prior.shape[0] != M or prior.shape[1] != R
+        or vertical.shape[0] != M or vertical.shape[1] != R or vertical.shape[2] != B or vertical.shape[3] != B
+        or temporal.shape[0] != M or temporal.shape[1] != R or width_px <= 0
+    ):  # fmt: skip
+        return False
     for f in range(F):
         for m in range(M):
             for r in range(R):
@@ -691,6 +701,7 @@ def count_statistics(
                     j = np.int64(np.rint((u - pp) / scale)) + t_range
                     if 0 <= j < J:
                         temporal[m, r, j] += 1.0
+    return True
 
 
 @njit("void(float64[:, ::1], float64)", cache=True, nogil=True)
@@ -734,9 +745,17 @@ def pick_points(
     A pick of mark m at column u on scan row r lies on the ground at ((g0x + u g1x) / (1 + gc u),
     (g0y + u g1y) / (1 + gc u)) (the row's homography, `CameraModel`); it carries the row's
     lateral uncertainty and the mark's offset. Outputs (mi, ri, x, y, sig, offs) need room for
-    every (m, r); the same arithmetic as the numpy form, so the same bits.
+    every (m, r); the same arithmetic as the numpy form, so the same bits. -1 when an array is
+    too short for ``valid``'s shape (everything is indexed unchecked).
     """
     M, R = valid.shape
+    if (
+        centre.shape[0] != M or centre.shape[1] != R or offsets.shape[0] < M
+        or gc.shape[0] < R or g0x.shape[0] < R or g1x.shape[0] < R or g0y.shape[0] < R or g1y.shape[0] < R
+        or sigma_m.shape[0] < R
+        or min(mi.shape[0], ri.shape[0], x.shape[0], y.shape[0], sig.shape[0], offs.shape[0]) < M * R
+    ):  # fmt: skip
+        return -1
     n = 0
     for m in range(M):
         for r in range(R):
@@ -785,12 +804,29 @@ def gated_fit(
     their row's ``gate_m``, refit on the inliers (1 iteration) when any fell out.
 
     Returns (inliers, rows with an inlier, weighted residual RMS [m] of the inliers); with fewer
-    than ``min_points`` inliers it stops after the gate (rows 0, RMS NaN). Out: the parameters,
+    than ``min_points`` inliers it stops after the gate (rows 0, RMS NaN); (-1, 0, NaN) when the
+    arrays do not fit together or a mark / row index is outside ``inl`` or ``gate_m`` (they are
+    indexed unchecked). Out: the parameters,
     the residuals of every point at them, the inlier flags per point and as (M, R) ``inl``. The
     refit runs `fit_single` on the same arrays with the outliers inactive: the same sums in the
     same order as a fit on the inliers alone.
     """
     n = x.shape[0]
+    P = init.shape[0]
+    M, R = inl.shape
+    bad = (
+        min(y.shape[0], offset.shape[0], sigma_m.shape[0], basis.shape[0], mi.shape[0], ri.shape[0],
+            f_out.shape[0], inl_pts.shape[0]) != n
+        or max(y.shape[0], offset.shape[0], sigma_m.shape[0], basis.shape[0], mi.shape[0], ri.shape[0],
+               f_out.shape[0], inl_pts.shape[0]) != n
+        or basis.shape[1] != P - 2 or mu.shape[0] != P or lam.shape[0] != P or lam.shape[1] != P
+        or lim.shape[0] != P or p_out.shape[0] != P
+    )  # fmt: skip
+    for i in range(n):
+        if mi[i] < 0 or mi[i] >= M or ri[i] < 0 or ri[i] >= R or ri[i] >= gate_m.shape[0]:
+            bad = True
+    if bad:
+        return -1, 0, np.nan
     active = np.ones(n, dtype=np.bool_)
     fit_single(x, y, offset, sigma_m, active, basis, init, mu, lam, lim, 2, huber, tukey, p_out, f_out)
     n_inl = 0
@@ -813,7 +849,6 @@ def gated_fit(
             w = 1.0 / sigma_m[i] ** 2
             sw += w
             swff += w * f_out[i] * f_out[i]
-    M, R = inl.shape
     n_rows = 0
     for r in range(R):
         for m in range(M):

@@ -496,6 +496,7 @@ def fit_gated(
     ``inliers`` (M, R) is filled with the inlier picks. Returns (params, residuals of every
     point, inlier flag per point, inliers, rows with an inlier, weighted residual RMS of the
     inliers [m]); with fewer than ``min_points`` inliers the fit stops after the gate.
+    `ValueError` when the arrays do not fit together (the kernel checks, then indexes unchecked).
     """
     p = np.empty(len(init))
     f = np.empty(len(x))
@@ -506,6 +507,11 @@ def fit_gated(
         k(x), k(y), k(offset), k(sigma_m), k(basis), k(init), k(mu), k(lam), _limits(len(p)), k(gate_m),
         mark, row, int(min_points), float(huber), float(tukey), p, f, flags, inliers,
     )  # fmt: skip
+    if n_inl < 0:
+        raise ValueError(
+            "fit_gated: point arrays of different lengths, a basis / prior that does not fit init, "
+            f"or a mark / row index outside inliers {inliers.shape} or gate_m ({len(gate_m)})"
+        )
     return p, f, flags, int(n_inl), int(n_rows), float(rms)
 
 

@@ -669,6 +669,13 @@ class MarkStatistics:
         Frames are buffered and counted in batches of ``refresh_every`` (one vectorised update
         instead of one per frame); `flush` applies the buffer at once (done before persisting).
         """
+        if columns.shape != self.prior.shape[:2] or valid.shape != columns.shape or (
+            predicted_prev is not None and predicted_prev.shape != columns.shape
+        ):
+            raise PerceptionInputError(
+                f"mark statistics learn (marks, rows) = {self.prior.shape[:2]}; got columns {columns.shape}, "
+                f"valid {valid.shape}, predicted {None if predicted_prev is None else predicted_prev.shape}"
+            )
         if not valid.any():
             return
         prev = np.full(columns.shape, np.nan) if predicted_prev is None else predicted_prev
@@ -683,9 +690,10 @@ class MarkStatistics:
             cols = np.stack([c for c, _ in self._buffer])  # (F, M, R)
             prev = np.stack([p for _, p in self._buffer])
             self._buffer = []
-            kernels.count_statistics(
+            if not kernels.count_statistics(
                 cols, prev, self.prior, self.vertical, self.temporal, self.width_px, float(self.scale), int(self.range)
-            )
+            ):
+                raise PerceptionInputError(f"mark statistics: frames of shape {cols.shape[1:]} do not fit the tables")
         self.refresh()
 
     def refresh(self) -> None:
@@ -1188,6 +1196,8 @@ class MarkDetector:
             valid, centre, self._gc, self._g0x, self._g1x, self._g0y, self._g1y, self._sigma_m, self._offsets,
             self._pick_marks, self._pick_rows, *self._pick_values,
         )  # fmt: skip
+        if n_pts < 0:
+            raise RuntimeError("guided search: pick buffers do not fit the scan geometry")
         mi, ri_ = self._pick_marks[:n_pts], self._pick_rows[:n_pts]
         px, py, sig, offs_m = (a[:n_pts] for a in self._pick_values)
         basis = g.row_basis[ri_] if g.row_basis is not None else self.profile.basis(px)

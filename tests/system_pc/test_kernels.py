@@ -236,3 +236,23 @@ def test_halve_full_rows() -> None:
     table = np.array([[3.0, 4.0], [1.0, 1.0], [10.0, 0.0]])
     kernels.halve_full_rows(table, 5.0)
     assert np.array_equal(table, [[1.5, 2.0], [1.0, 1.0], [5.0, 0.0]])
+
+
+def test_counting_refuses_tables_of_another_shape() -> None:
+    """The kernel indexes unchecked: shapes that do not fit are refused before any count."""
+    cols = np.full((2, 3, 8), 100.0)
+    tables = [np.zeros((3, 4, 10)), np.zeros((3, 4, 10, 10)), np.zeros((3, 4, 11))]  # 4 rows, not 8
+    assert not kernels.count_statistics(cols, cols.copy(), *tables, 320, 1.0, 5)
+    assert all(not t.any() for t in tables)
+    assert kernels.count_statistics(cols[:, :, :4].copy(), cols[:, :, :4].copy(), *tables, 320, 1.0, 5)
+    assert tables[0].sum() == 2 * 3 * 4
+
+
+def test_mark_statistics_learn_names_a_wrong_shape() -> None:
+    from system_pc.errors import PerceptionInputError
+    from system_pc.marks import MarkConfig, MarkStatistics
+
+    stats = MarkStatistics(4, 320, MarkConfig())
+    with pytest.raises(PerceptionInputError, match="columns"):
+        stats.learn(np.full((3, 64), 100.0), np.ones((3, 64), dtype=bool), None)
+    assert stats.n_frames == 0 and not stats.prior.any()

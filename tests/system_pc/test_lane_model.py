@@ -228,3 +228,24 @@ def test_gated_fit_is_fit_gate_refit(seed: int, n_outliers: int) -> None:
     assert np.array_equal(inl, expected) and n_rows == int(expected.any(axis=0).sum())
     w = 1.0 / sig[want] ** 2
     assert rms == pytest.approx(math.sqrt(float(np.sum(w * f1 * f1)) / float(np.sum(w))), rel=1e-12)
+
+
+def test_gated_fit_refuses_indices_outside_its_arrays() -> None:
+    """The kernel indexes the gate and the (M, R) flags by each point's row and mark unchecked:
+    a row beyond them, or arrays of different lengths, are a ValueError, not a wild write."""
+    n = 30
+    x = np.linspace(4.0, 30.0, n)
+    y = np.zeros(n)
+    offs, sig = np.zeros(n), np.full(n, 0.03)
+    basis = PROFILE.basis(x)
+    prior = PROFILE.prior(0.0, 0.005, 0.036, 0.01)
+    mark, row = np.zeros(n, dtype=np.int64), np.arange(n, dtype=np.int64) % 12
+    with pytest.raises(ValueError, match="outside"):
+        fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(4, 0.35), mark, row,
+                  np.empty((3, 4), dtype=bool), min_points=6)
+    with pytest.raises(ValueError):
+        fit_gated(x, y[:-1], offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(12, 0.35), mark, row,
+                  np.empty((3, 12), dtype=bool), min_points=6)
+    *_, n_inl, n_rows, _ = fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(12, 0.35),
+                                     mark, row, np.empty((3, 12), dtype=bool), min_points=6)
+    assert n_inl == n and n_rows == 12
