@@ -26,7 +26,8 @@ import sys
 import threading
 import time
 import tomllib
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -176,17 +177,21 @@ def _field_problem(name: str, value: Any) -> str | None:
     return problem
 
 
-_STAGES = ("render", "noise", "encode", "state_send", "publish", "command_wait", "step")
+_STAGES = ("render", "noise", "encode", "state_send", "publish", "log", "command_wait", "pace", "step")
 """The frame loop's steps, timed per frame: render, analog noise, telemetry + JPEG + header,
-VEHICLE_STATE out on CAN, video + telemetry publish, (lockstep) waiting for the command, and
-the EPS + vehicle step."""
+VEHICLE_STATE out on CAN, video + telemetry publish, the rerun log, waiting for the command
+(lockstep) or for the next tick (real time), and the EPS + vehicle step."""
+
+STATS_WINDOW = 20_000
+"""Latency and stage percentiles are over the last this many frames (memory stays bounded)."""
 
 
-def _percentile(values: list[float], q: float) -> float | None:
+def _percentile(values: Iterable[float], q: float) -> float | None:
+    values = list(values)
     return float(np.percentile(values, q)) if values else None
 
 
-def _round3(value: float | None) -> float | None:
+def _round4(value: float | None) -> float | None:
     return None if value is None else round(value, 4)
 
 
@@ -219,10 +224,12 @@ class SimulatorPc:
         self.episodes = 1
         self.laps = 0
         self.offroad_events = 0
-        self.latency_ms: list[float] = []
-        self.stage_ms: dict[str, list[float]] = {name: [] for name in _STAGES}
+        # timings of the last STATS_WINDOW frames: bounded memory however long the run
+        self.latency_ms: deque[float] = deque(maxlen=STATS_WINDOW)
+        self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=STATS_WINDOW) for name in _STAGES}
         """Per frame, the wall time [ms] of each step of the frame loop (`_STAGES`)."""
-        self.abs_offsets: list[float] = []
+        self._abs_offset_sum = 0.0  # the mean |lateral offset| over every frame, kept as a sum
+        self._abs_offset_n = 0
         self._episode_reset_flag = True
         self._map_logged = False
         self._eps_lock = threading.Lock()
@@ -330,11 +337,12 @@ class SimulatorPc:
                 st["encode"].append((t3 - t2) * 1e3)
                 st["state_send"].append((t4 - t3) * 1e3)
                 st["publish"].append((t5 - t4) * 1e3)
-                if self._lockstep:
-                    st["command_wait"].append((t7 - t6) * 1e3)
+                st["log"].append((t6 - t5) * 1e3)
+                st["command_wait" if self._lockstep else "pace"].append((t7 - t6) * 1e3)
                 st["step"].append((t8 - t7) * 1e3)
                 self.frames += 1
-                self.abs_offsets.append(abs(self.sim.d_m))
+                self._abs_offset_sum += abs(self.sim.d_m)
+                self._abs_offset_n += 1
                 self.laps += self.sim.lap - lap_before
                 if self.sim.done:
                     self._new_episode()
@@ -444,11 +452,11 @@ class SimulatorPc:
             "episodes": self.episodes,
             "offroad_events": self.offroad_events,
             "laps": self.laps,
-            "mean_abs_lateral_offset_m": float(np.mean(self.abs_offsets)) if self.abs_offsets else None,
+            "mean_abs_lateral_offset_m": self._abs_offset_sum / self._abs_offset_n if self._abs_offset_n else None,
             "latency_frame_to_command_ms_p50": _percentile(self.latency_ms, 50),
             "latency_frame_to_command_ms_p99": _percentile(self.latency_ms, 99),
-            "stage_ms_p50": {k: _round3(_percentile(v, 50)) for k, v in self.stage_ms.items() if v},
-            "stage_ms_p99": {k: _round3(_percentile(v, 99)) for k, v in self.stage_ms.items() if v},
+            "stage_ms_p50": {k: _round4(_percentile(v, 50)) for k, v in self.stage_ms.items() if v},
+            "stage_ms_p99": {k: _round4(_percentile(v, 99)) for k, v in self.stage_ms.items() if v},
             "eps": eps.as_dict(),
             "eps_rejected_total": eps.rejected_total,
             "eps_faulted_at_end": self.eps.faulted,

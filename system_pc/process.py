@@ -19,7 +19,8 @@ import argparse
 import threading
 import time
 import tomllib
-from collections.abc import Mapping
+from collections import defaultdict, deque
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -125,7 +126,12 @@ def load_learner_config(
         raise ConfigError(f"{path or 'command line'}: {exc}") from exc
 
 
-def _pct(values: list[float], q: float) -> float | None:
+STATS_WINDOW = 20_000
+"""Stage percentiles are over the last this many frames (memory stays bounded)."""
+
+
+def _pct(values: Iterable[float], q: float) -> float | None:
+    values = list(values)
     return round(float(np.percentile(values, q)), 4) if values else None
 
 
@@ -144,8 +150,10 @@ class SystemPc:
         self.unusable = 0
         self.resumed_updates = 0
         self.resumed_situations = 0
-        self.stage_ms: dict[str, list[float]] = {}
-        self.rewards: list[float] = []
+        # stage timings of the last STATS_WINDOW frames (bounded memory however long the run)
+        self.stage_ms: dict[str, deque[float]] = defaultdict(lambda: deque(maxlen=STATS_WINDOW))
+        self._reward_sum = 0.0
+        self._reward_n = 0
 
     def request_stop(self, *_: Any) -> None:
         self.stop_requested = True
@@ -219,7 +227,7 @@ class SystemPc:
                         self.states_late += 1  # counted; the frame is taken as it is
                         break
                 if frame is not None:
-                    self.stage_ms.setdefault("state_wait", []).append((time.perf_counter() - t_state) * 1e3)
+                    self.stage_ms["state_wait"].append((time.perf_counter() - t_state) * 1e3)
                 if frame is not None and (frame.header.seq & 0xFFFF) in reset_seqs:
                     reset_seqs.discard(frame.header.seq & 0xFFFF)
                     episode_start = True
@@ -253,18 +261,19 @@ class SystemPc:
                 t_send = time.perf_counter()
                 sender.send(step.action, seq)
                 t1 = time.perf_counter()
-                self.stage_ms.setdefault("can_send", []).append((t1 - t_send) * 1e3)
+                self.stage_ms["can_send"].append((t1 - t_send) * 1e3)
                 if frame.recv_time_ns:
-                    self.stage_ms.setdefault("received_to_command", []).append((time.time_ns() - frame.recv_time_ns) / 1e6)
+                    self.stage_ms["received_to_command"].append((time.time_ns() - frame.recv_time_ns) / 1e6)
                 episode_start = False
                 last_seq = seq
                 self.actions += 1
                 self.frames_ok += 1
                 if step.reward is not None:
-                    self.rewards.append(step.reward)
+                    self._reward_sum += step.reward
+                    self._reward_n += 1
                 for k, v in step.timings_ms.items():
-                    self.stage_ms.setdefault(k, []).append(v)
-                self.stage_ms.setdefault("frame_to_command", []).append((t1 - t0) * 1e3)
+                    self.stage_ms[k].append(v)
+                self.stage_ms["frame_to_command"].append((t1 - t0) * 1e3)
                 if self.runlog is not None:
                     self._log(frame, step, learner)
                 if checkpointer is not None:
@@ -318,7 +327,7 @@ class SystemPc:
             "video_corrupt": self.corrupt + int(getattr(stats, "corrupt", 0) or 0),
             "simulator_restarts_seen": self.restarts_seen,
             "unusable_frames": self.unusable,
-            "mean_reward": round(float(np.mean(self.rewards)), 4) if self.rewards else None,
+            "mean_reward": round(self._reward_sum / self._reward_n, 4) if self._reward_n else None,
             "situations": learner.agent.table.n_states,
             "smoothness": learner.smoothness(),
             "stage_ms_p50": {k: _pct(v, 50) for k, v in self.stage_ms.items()},

@@ -336,3 +336,16 @@ def test_any_memory_layout_gives_the_same_frame(preset: str) -> None:
         want = AnalogLink.from_seed(preset, 4).apply(np.ascontiguousarray(frame).copy())[0]
         got = AnalogLink.from_seed(preset, 4).apply(frame)[0]
         assert np.array_equal(got, want)
+
+
+def test_defocus_blurs_colour_as_well_as_luma() -> None:
+    """The camera-on-monitor defocus is optics: it spreads a colour edge in chroma too."""
+    img = np.zeros((16, 320, 3), np.uint8)
+    img[:, :160] = (0, 0, 200)  # red
+    img[:, 160:] = (200, 0, 0)  # blue
+    out, rec = _only(optical_blur_frac=0.004).apply(img)
+    assert rec.effects == Effect.OPTICAL_BLUR
+    ycc_out = cv2.cvtColor(out, cv2.COLOR_BGR2YCrCb).astype(int)
+    for ch in (0, 1, 2):
+        steps = np.abs(np.diff(ycc_out[8, :, ch]))
+        assert int(np.sum(steps > 1)) >= 3, ch  # each channel changes over several pixels

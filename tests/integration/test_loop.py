@@ -69,7 +69,7 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     sim, system = summary["processes"]["simulator-pc"], summary["processes"]["system-pc"]
     assert sim["frames"] >= 10_000 and sim["eps"]["accepted"] >= 9_990
     # every step of the simulator's frame loop is timed (bench/loop.py prints them)
-    stages = {"render", "noise", "encode", "state_send", "publish", "command_wait", "step"}
+    stages = {"render", "noise", "encode", "state_send", "publish", "log", "command_wait", "step"}  # lockstep: no pace
     assert set(sim["stage_ms_p50"]) == stages and set(sim["stage_ms_p99"]) == stages
     assert all(0 < sim["stage_ms_p50"][k] <= sim["stage_ms_p99"][k] for k in stages)
     assert sim["eps_rejected_total"] == 0 and system["video_corrupt"] == 0
