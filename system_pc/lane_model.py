@@ -461,7 +461,8 @@ def fit_single(
 ) -> tuple[FloatArray, FloatArray]:
     """`fit_lane` for one hypothesis over the active points only (1-D arrays): (params, f).
 
-    Compiled (`system_pc.kernels.fit_single`): the guided search fits every frame."""
+    Compiled (`system_pc.kernels.fit_single`). The guided search calls it through `fit_gated`
+    (fit, gate, refit in one kernel); this form is the plain fit, and the tests' reference."""
     p = np.empty(len(init))
     f = np.empty(len(x))
     mu, lam = prior
