@@ -7,6 +7,10 @@ one call of a few tens of µs (its results were bit-identical on recorded drives
 the row predictor, the Hough votes and the curvature basis follow; their floating-point
 results differ from the numpy forms by rounding only (tests compare them with independent numpy
 forms where one exists). `resolve_picks` also mends the numpy form's clash gate (see there).
+The guided search's remaining per-frame array expressions (its window mask, the picks'
+strengths, the rows' detection thresholds, the confidence and the observation's arrays) are
+kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
+test_track_kernels.py`), as is the situation database's tail scan (`nearest_scan`).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
 and an array of another type or layout is a TypeError, not a silent second compilation) and
@@ -856,3 +860,247 @@ def gated_fit(
                 n_rows += 1
                 break
     return n_inl, n_rows, math.sqrt(swff / sw)
+
+
+@njit("int64(float64[:, ::1], float64, boolean[::1], boolean[:, ::1])", cache=True, nogil=True)
+def track_use(prev: np.ndarray, width_px: float, solid: np.ndarray, use: np.ndarray) -> int:  # pragma: no cover
+    """The guided search's cells: ``use = (prev >= -4) & (prev <= W + 4)`` (False where NaN).
+
+    Returns how many of them lie on a solid mark (``solid`` (M,)), or -1 (nothing written) when
+    the shapes do not fit together.
+    """
+    M, R = prev.shape
+    if solid.shape[0] != M or use.shape[0] != M or use.shape[1] != R:
+        return -1
+    hi = width_px + 4.0
+    n = 0
+    for m in range(M):
+        for r in range(R):
+            p = prev[m, r]
+            u = p >= -4.0 and p <= hi
+            use[m, r] = u
+            if u and solid[m]:
+                n += 1
+    return n
+
+
+@njit("boolean(boolean[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1])", cache=True, nogil=True)
+def window_strength(valid: np.ndarray, sv: np.ndarray, thr: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover
+    """``out = where(valid, sv / thr[None, :], 0)``: a pick's stripe response in threshold units.
+
+    False (nothing written) when the shapes do not fit together.
+    """
+    M, R = valid.shape
+    if sv.shape[0] != M or sv.shape[1] != R or out.shape[0] != M or out.shape[1] != R or thr.shape[0] != R:
+        return False
+    for m in range(M):
+        for r in range(R):
+            out[m, r] = sv[m, r] / thr[r] if valid[m, r] else 0.0
+    return True
+
+
+@njit(
+    "Tuple((float64, int64))(boolean[:, ::1], float64[:, ::1], boolean[:, ::1], boolean[::1], float64, int64,"
+    " float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1],"
+    " float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def track_outputs(
+    inl: np.ndarray,
+    pred: np.ndarray,
+    valid: np.ndarray,
+    solid: np.ndarray,
+    width_px: float,
+    n_inl: int,
+    centre: np.ndarray,
+    x1: np.ndarray,
+    x2: np.ndarray,
+    strength: np.ndarray,
+    cols: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    kept: np.ndarray,
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """The guided search's result from its inliers: (confidence, number of valid picks).
+
+    ``cols``/``left``/``right`` = ``centre``/``x1``/``x2`` where ``inl`` else NaN, ``kept`` =
+    ``strength`` where ``inl`` else 0. The confidence is `MarkDetector._confidence`'s, with the
+    same operations in the same order: the share of in-view solid-mark cells (``pred`` finite,
+    within 2 px of the image's sides) that have an inlier, times ``n_inl / max(valid picks, 1)``.
+    (-1.0, -1) (nothing written) when the shapes do not fit together.
+    """
+    M, R = inl.shape
+    for a in (pred, centre, x1, x2, strength, cols, left, right, kept):
+        if a.shape[0] != M or a.shape[1] != R:
+            return -1.0, -1
+    if valid.shape[0] != M or valid.shape[1] != R or solid.shape[0] != M:
+        return -1.0, -1
+    lo = 2.0
+    hi = width_px - 2.0
+    n_view = 0
+    n_seen = 0
+    n_valid = 0
+    for m in range(M):
+        for r in range(R):
+            p = pred[m, r]
+            if solid[m] and np.isfinite(p) and p >= lo and p <= hi:
+                n_view += 1
+                if inl[m, r]:
+                    n_seen += 1
+            if valid[m, r]:
+                n_valid += 1
+            if inl[m, r]:
+                cols[m, r] = centre[m, r]
+                left[m, r] = x1[m, r]
+                right[m, r] = x2[m, r]
+                kept[m, r] = strength[m, r]
+            else:
+                cols[m, r] = np.nan
+                left[m, r] = np.nan
+                right[m, r] = np.nan
+                kept[m, r] = 0.0
+    seen = float(n_seen) / n_view if n_view else 0.0
+    share = float(n_inl) / max(n_valid, 1)
+    return seen * share, n_valid
+
+
+@njit(cache=True, nogil=True)
+def _select(a: np.ndarray, k: int):  # pragma: no cover - compiled
+    """The k-th smallest value of ``a`` (the order statistic ``np.partition(a, k)[k]``), by
+    quickselect in place: ``a`` is reordered. ``a`` holds no NaN."""
+    lo = 0
+    hi = a.shape[0] - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i = lo
+        j = hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                t = a[i]
+                a[i] = a[j]
+                a[j] = t
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return a[k]
+
+
+@njit(
+    "boolean(float64[::1], int64[:, ::1], int64[:, ::1], int64[:, ::1], int64[:, ::1], float64[::1], float64[::1],"
+    " boolean[:, ::1], float32[:, ::1], float64, float32, float64[::1])",
+    cache=True,
+    nogil=True,
+)
+def row_thresholds(
+    cs: np.ndarray,
+    in_a: np.ndarray,
+    in_b: np.ndarray,
+    l_a: np.ndarray,
+    l_b: np.ndarray,
+    stripe_px: np.ndarray,
+    flank_px: np.ndarray,
+    fits: np.ndarray,
+    bands: np.ndarray,
+    threshold_sigma: float,
+    min_contrast_rel: float,
+    out: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """The guided search's detection threshold per row (`MarkDetector._row_stats`).
+
+    Per row r, at S sampled start columns: the stripe operator's left contrast ``(cs[in_b] -
+    cs[in_a]) / stripe - (cs[l_b] - cs[l_a]) / flank`` (0 where the operator does not fit);
+    its median and 1.4826 x the median absolute deviation (order statistic S // 2, as
+    ``np.partition``), the median of every 4th band value (in float32, as numpy forms it), and
+    ``out[r] = max(threshold_sigma * sigma, min_contrast_rel * level, 3)``. ``cs`` is the rows'
+    flat cumulative sums, the index tables (R, S) point into it. False (nothing written) when
+    the shapes or indices do not fit together.
+    """
+    R, S = in_a.shape
+    W = bands.shape[1]
+    n_cs = cs.shape[0]
+    if (
+        S == 0 or W == 0 or bands.shape[0] != R or out.shape[0] != R
+        or stripe_px.shape[0] != R or flank_px.shape[0] != R
+        or fits.shape[0] != R or fits.shape[1] != S
+    ):  # fmt: skip
+        return False
+    for t in (in_b, l_a, l_b):
+        if t.shape[0] != R or t.shape[1] != S:
+            return False
+    for r in range(R):
+        for j in range(S):
+            if fits[r, j] and not (
+                0 <= in_a[r, j] < n_cs and 0 <= in_b[r, j] < n_cs and 0 <= l_a[r, j] < n_cs and 0 <= l_b[r, j] < n_cs
+            ):
+                return False
+    mid = S // 2
+    n_lv = (W + 3) // 4
+    cl = np.empty(S)
+    dev = np.empty(S)
+    lv = np.empty(n_lv, dtype=np.float32)
+    for r in range(R):
+        for j in range(S):
+            if fits[r, j]:
+                inner = (cs[in_b[r, j]] - cs[in_a[r, j]]) / stripe_px[r]
+                cl[j] = inner - (cs[l_b[r, j]] - cs[l_a[r, j]]) / flank_px[r]
+            else:
+                cl[j] = 0.0
+        dev[:] = cl
+        med = _select(dev, mid)
+        for j in range(S):
+            dev[j] = abs(cl[j] - med)
+        sigma = 1.4826 * _select(dev, mid)
+        for j in range(n_lv):
+            lv[j] = bands[r, 4 * j]
+        level = _select(lv, n_lv // 2)
+        contrast = np.float64(min_contrast_rel * level)  # float32 x float32, as numpy's weak scalar
+        v = threshold_sigma * sigma
+        if contrast > v:
+            v = contrast
+        out[r] = v if v > 3.0 else 3.0
+    return True
+
+
+@njit("int64(float64[:, ::1], int64, int64, float64[::1], int64, float64[::1], int64[::1])", cache=True, nogil=True)
+def nearest_scan(
+    vectors: np.ndarray, start: int, stop: int, q: np.ndarray, k: int, d_out: np.ndarray, i_out: np.ndarray
+) -> int:  # pragma: no cover - compiled
+    """The ``k`` rows of ``vectors[start:stop]`` nearest to ``q`` (the situation database's tail scan).
+
+    Writes the Euclidean distances, ascending, to ``d_out`` and the row numbers to ``i_out``
+    (equal distances: the lower row first) and returns how many (``min(k, stop - start)``);
+    -1 (nothing written) when the arguments do not fit together. Distances are summed over the
+    dimensions in order (numpy's einsum may group the sum differently: the last bit can differ).
+    """
+    n_rows, dim = vectors.shape
+    if start < 0 or stop > n_rows or start > stop or k < 1 or q.shape[0] != dim or d_out.shape[0] < k or i_out.shape[0] < k:
+        return -1
+    n = 0
+    for i in range(start, stop):
+        acc = 0.0
+        for j in range(dim):
+            t = vectors[i, j] - q[j]
+            acc += t * t
+        d = math.sqrt(acc)
+        if n == k and not d < d_out[k - 1]:
+            continue
+        p = n if n < k else k - 1  # the slot to fill: the end, or the farthest one (dropped)
+        while p > 0 and d < d_out[p - 1]:
+            d_out[p] = d_out[p - 1]
+            i_out[p] = i_out[p - 1]
+            p -= 1
+        d_out[p] = d
+        i_out[p] = i
+        if n < k:
+            n += 1
+    return n

@@ -29,6 +29,7 @@ from system_pc.acsd import AcsdConfig
 from system_pc.agent import Agent, AgentConfig
 from system_pc.errors import ConfigError, KnowledgeError
 from system_pc.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
+from system_pc.marks import MarkObservation
 from system_pc.perception import Perception, PerceptionConfig
 from system_pc.reward import LateralRewardConfig, lateral_reward
 from system_pc.situations import SituationConfig, SituationDatabase
@@ -184,9 +185,26 @@ class LearnerStep:
     created_situation: bool
     neighbours: list[tuple[int, float]]
     acsd: NDArray[np.float32] | None
-    marks_xy: NDArray[np.float64] | None
-    """Detected mark centres as (u, v) pixels, for drawing over the frame."""
+    marks: MarkObservation | None
+    """What the mark search found in this image."""
     timings_ms: dict[str, float]
+
+    @property
+    def marks_xy(self) -> NDArray[np.float64] | None:
+        """Detected mark centres as (u, v) pixels, for drawing over the frame (None: no marks).
+
+        Formed when asked for (the run log draws them; the learning loop itself does not)."""
+        obs = self.marks
+        if obs is None:
+            return None
+        ok = obs.valid
+        _, ri = np.nonzero(ok)
+        if not len(ri):
+            return None
+        xy = np.empty((len(ri), 2))
+        xy[:, 0] = obs.columns_px[ok]
+        xy[:, 1] = obs.rows_px[ri] + 0.5
+        return xy
 
 
 class Learner:
@@ -282,14 +300,6 @@ class Learner:
         if self.learn:
             self.tracker.observe(self.steps, self.agent.table.q, self.agent.table.counts)
         t3 = time.perf_counter()
-        obs = res.marks
-        ok = obs.valid
-        marks_xy = None
-        _, ri = np.nonzero(ok)
-        if len(ri):
-            marks_xy = np.empty((len(ri), 2))
-            marks_xy[:, 0] = obs.columns_px[ok]
-            marks_xy[:, 1] = obs.rows_px[ri] + 0.5
         timings = {f"perception_{k}": v * 1e3 for k, v in res.timings_s.items() if k != "total"}
         timings.update({"perception": (t1 - t0) * 1e3, "knn": (t2 - t1) * 1e3, "agent": (t3 - t2) * 1e3})
         return LearnerStep(
@@ -303,7 +313,7 @@ class Learner:
             created_situation=bool(match.created),
             neighbours=match.neighbours,
             acsd=vector,
-            marks_xy=marks_xy,
+            marks=res.marks,
             timings_ms=timings,
         )
 

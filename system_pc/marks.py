@@ -55,6 +55,7 @@ from system_pc.lane_model import (
     LaneFit,
     LaneGeometry,
     RowPredictor,
+    _kernel_array,
     fit_gated,
     fit_lane,
     hough_hypotheses,
@@ -857,16 +858,19 @@ class MarkDetector:
         # constants of the guided search (`_track`), all per scan row or per (mark, row) window
         R, W, M = g.n_rows, g.width_px, N_MARKS
         self._cs2 = np.zeros((R, W + 1))
-        self._sw_col = g.stripe_px[:, None].astype(np.float64)
-        self._fl_col = g.flank_px[:, None].astype(np.float64)
-        self._fits_sub = g.fits[:, self._sub]
-        self._sub_index = {name: g.index[name][:, self._sub] for name in ("in_a", "in_b", "l_a", "l_b")}
+        # the rows' detection thresholds (`kernels.row_thresholds`) sample every 4th start column
+        self._thr_args = (
+            *(np.ascontiguousarray(g.index[k][:, self._sub], dtype=np.int64) for k in ("in_a", "in_b", "l_a", "l_b")),
+            np.ascontiguousarray(g.stripe_px, dtype=np.float64), np.ascontiguousarray(g.flank_px, dtype=np.float64),
+            np.ascontiguousarray(g.fits[:, self._sub], dtype=bool),
+        )  # fmt: skip
         self._no_table = np.ones(1)
         self._gate_lo = np.ascontiguousarray(np.broadcast_to(-self._gate_px[None, :], (M, R)))
         self._gate_hi = np.ascontiguousarray(np.broadcast_to(self._gate_px[None, :], (M, R)))
         self._windows_key: object = None
         self._windows_cache: tuple[FloatArray, FloatArray, FloatArray | None] = (self._gate_lo, self._gate_hi, None)
         self._solid_col = self._solid[:, None]
+        self._solid_k = np.ascontiguousarray(self._solid, dtype=bool)
         self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
         self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
         self._gc = np.ascontiguousarray(g.gc, dtype=np.float64)
@@ -1078,25 +1082,6 @@ class MarkDetector:
         rows_per_mark = np.count_nonzero(inl, axis=1)
         return int(np.count_nonzero(rows_per_mark >= self.config.min_rows)) >= 2
 
-    def _row_stats(self, cs: FloatArray, bands: NDArray[np.float32]) -> FloatArray:
-        """Detection threshold per row from every 4th column (as `find_candidates`).
-
-        ``cs`` (R * (W+1),) flat: the rows' cumulative sums; the left contrast ``inner - left
-        flank`` of the stripe operator is formed at every 4th start column. Medians by partial
-        sorting (the same order statistics as a sort).
-        """
-        cfg = self.config
-        ix = self._sub_index
-        inner = (cs[ix["in_b"]] - cs[ix["in_a"]]) / self._sw_col
-        cleft = inner - (cs[ix["l_b"]] - cs[ix["l_a"]]) / self._fl_col
-        cl = np.where(self._fits_sub, cleft, 0.0)
-        mid = cl.shape[1] // 2
-        med = np.partition(cl, mid, axis=1)[:, mid : mid + 1]
-        sigma = 1.4826 * np.partition(np.abs(cl - med), mid, axis=1)[:, mid]
-        lv = bands[:, ::4]
-        level = np.partition(lv, lv.shape[1] // 2, axis=1)[:, lv.shape[1] // 2]
-        return np.maximum(np.maximum(cfg.threshold_sigma * sigma, cfg.min_contrast_rel * level), 3.0)
-
     def _track_windows(self) -> tuple[FloatArray, FloatArray, FloatArray | None]:
         """(lo, hi, probability or None) of the guided search's windows, (M, R) [px] and
         (M * R * (2T+1),) flat with 1.0 in cells not ready yet; renewed with the database."""
@@ -1138,8 +1123,11 @@ class MarkDetector:
         g, cfg, stats = self.geometry, self.config, self.statistics
         W = g.width_px
         assert self._prev_pred is not None and self._prev_fit is not None
-        prev = self._prev_pred
-        use = (prev >= -4.0) & (prev <= W + 4.0)  # False where NaN
+        prev = _kernel_array(self._prev_pred)
+        use = np.empty(prev.shape, dtype=bool)  # (prev >= -4) & (prev <= W + 4), False where NaN
+        n_use = kernels.track_use(prev, float(W), self._solid_k, use)
+        if n_use < 0:
+            raise RuntimeError("guided search: the previous prediction does not fit the scan geometry")
         if seeded:
             prior_prob = stats.prior_windows()[4]
             lo, hi, prob = self._gate_lo, self._gate_hi, None
@@ -1147,14 +1135,20 @@ class MarkDetector:
         else:
             lo, hi, prob = self._track_windows()
             learned = prob is not None
-        if np.count_nonzero(use & self._solid_col) < cfg.min_rows:
+        if n_use < cfg.min_rows:
             self._track_fail = "view"
             return None
         cs2 = self._cs2
-        kernels.row_cumsum(np.ascontiguousarray(bands, dtype=np.float32), cs2)
+        bands32 = np.ascontiguousarray(bands, dtype=np.float32)
+        kernels.row_cumsum(bands32, cs2)
         # the rows' noise and brightness move slowly: their threshold is renewed every 4th frame
         if self._thr is None or self._thr_age >= 4:
-            self._thr = self._row_stats(cs2.ravel(), bands)
+            thr_new = np.empty(g.n_rows)
+            if not kernels.row_thresholds(
+                cs2.ravel(), *self._thr_args, bands32, float(cfg.threshold_sigma), float(cfg.min_contrast_rel), thr_new
+            ):
+                raise RuntimeError("guided search: the bands do not fit the scan geometry")
+            self._thr = thr_new
             self._thr_age = 0
         self._thr_age += 1
         thr = self._thr
@@ -1172,7 +1166,7 @@ class MarkDetector:
         valid, sv = np.empty(shape, dtype=bool), np.empty(shape)
         centre, x1, x2 = np.empty(shape), np.empty(shape), np.empty(shape)
         n, n_peaks = kernels.window_search(
-            cs2, np.ascontiguousarray(prev), use, np.ascontiguousarray(lo), np.ascontiguousarray(hi), g.stripe_px, g.flank_px, g.gap_px, g.operator_px, self._reach, thr,
+            cs2, prev, use, np.ascontiguousarray(lo), np.ascontiguousarray(hi), g.stripe_px, g.flank_px, g.gap_px, g.operator_px, self._reach, thr,
             thr * cfg.window_threshold_ratio, mode, table, cells, stats.range, stats.scale, valid, centre, x1, x2, sv,
         )
         if n <= 2:
@@ -1183,7 +1177,9 @@ class MarkDetector:
             return None
         # one stripe cannot be two marks (the weaker claim loses), and a pick improbable above
         # the same mark's pick on the row below is dropped (the database's vertical table)
-        strength = np.where(valid, sv / thr[None, :], 0.0)
+        strength = np.empty(shape)
+        if not kernels.window_strength(valid, sv, thr, strength):  # where(valid, sv / thr, 0)
+            raise RuntimeError("guided search: row thresholds do not fit the scan geometry")
         n_cond, n_prior = stats._vertical_tables()
         n_left = kernels.resolve_picks(
             valid, centre, strength, learned, stats.vertical, stats.prior, n_cond, n_prior, W, float(stats.min_count)
@@ -1214,7 +1210,13 @@ class MarkDetector:
             pred = self._rows.predict(params)
         else:
             pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)
-        confidence = self._confidence(inl, pred, valid, n_inl)
+        cols, left, right, kept = np.empty(shape), np.empty(shape), np.empty(shape), np.empty(shape)
+        # `_confidence` and the inliers' columns, edges and strengths, in one compiled pass
+        confidence, n_valid = kernels.track_outputs(
+            inl, _kernel_array(pred), valid, self._solid_k, float(W), n_inl, centre, x1, x2, strength, cols, left, right, kept
+        )
+        if n_valid < 0:
+            raise RuntimeError("guided search: the road prediction does not fit the scan geometry")
         if not self._acceptable_counts(params, n_inl, n_rows, confidence):
             self._track_fail = "fit"
             return None
@@ -1223,14 +1225,12 @@ class MarkDetector:
             return None
         pl = params.tolist()
         fit = LaneFit(pl[0], pl[1], pl[2], rms, n_inl, n_rows, tuple(pl[2:]))
-        cols = np.where(inl, centre, np.nan)
         if learned and confidence >= 0.6 and n_inl >= 2 * cfg.min_points:
             stats.learn(cols, inl, None if seeded else self._prev_pred)
         self._prev_fit = fit
         self._prev_pred = pred
         return MarkObservation(
-            g.rows_px, cols, np.where(inl, x1, np.nan), np.where(inl, x2, np.nan), np.where(inl, strength, 0.0),
-            inl, pred, fit, True, True, False, confidence, int(np.count_nonzero(valid)),
+            g.rows_px, cols, left, right, kept, inl, pred, fit, True, True, False, confidence, n_valid,
         )
 
     def _full_search(

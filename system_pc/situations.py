@@ -14,7 +14,8 @@ linear scan over the situations added since (the "tail"); the tree is rebuilt in
 the tail reaches ``max(rebuild_min, rebuild_fraction * n_indexed)`` (capped by ``rebuild_max``),
 so growth costs amortised O(log n) per insertion while a query never misses a new situation.
 A rebuild takes tens of milliseconds at 100,000 situations (one frame in 2,048 new situations
-pays it); the tail scan costs about a microsecond per hundred situations.
+pays it); the tail scan (`system_pc.kernels.nearest_scan`) costs well under a microsecond per hundred
+situations.
 ``eps > 0`` asks the tree for an approximate answer (each distance within a factor 1 + eps of
 the true k-th nearest — scipy's guarantee), which is faster in high dimensions.
 
@@ -37,6 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from system_pc import kernels
 from system_pc.errors import ConfigError, KnowledgeError, LearningError, SituationCapacityError
 
 CAPACITY_POLICIES = ("reuse-nearest", "raise")
@@ -241,16 +243,16 @@ class SituationDatabase:
             d_tree = np.atleast_1d(np.asarray(d, dtype=np.float64))
             i_tree = np.atleast_1d(np.asarray(i, dtype=np.int64))
         if n > n_indexed:
-            diff = self._vectors[n_indexed:n] - q
-            d = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-            kk = min(k_eff, len(d))
-            part = np.argpartition(d, kk - 1)[:kk] if kk < len(d) else np.arange(len(d))
-            d_tail = d[part]
-            i_tail = part.astype(np.int64) + n_indexed if n_indexed else part.astype(np.int64)
+            # the tail, in one compiled scan: its k nearest, sorted by (distance, id)
+            d_tail, i_tail = np.empty(k_eff), np.empty(k_eff, dtype=np.int64)
+            kk = kernels.nearest_scan(self._vectors, n_indexed, n, q, k_eff, d_tail, i_tail)
+            if kk < 0:
+                raise LearningError(f"situation database: a query of {q.shape} does not fit its vectors")
+            d_tail, i_tail = d_tail[:kk], i_tail[:kk]
         if d_tree is None or i_tree is None:
             assert d_tail is not None and i_tail is not None
-            d_all, i_all = d_tail, i_tail
-        elif d_tail is None or i_tail is None:
+            return d_tail, i_tail
+        if d_tail is None or i_tail is None:
             d_all, i_all = d_tree, i_tree
         else:
             d_all = np.concatenate((d_tree, d_tail))

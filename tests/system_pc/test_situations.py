@@ -201,3 +201,34 @@ def test_bad_input_and_config() -> None:
     with pytest.raises(ConfigError, match="unknown"):
         SituationConfig.from_mapping({"dim": 2, "radius": 1.0})
     assert db.query([0.0, 0.0], 3)[0].size == 0  # empty database: no neighbours
+
+
+@settings(max_examples=60, deadline=None)
+@given(data=st.data(), dim=st.integers(1, 5))
+def test_the_tail_scan_sorts_by_distance_then_id(data: st.DataObject, dim: int) -> None:
+    from system_pc import kernels
+
+    # small integer coordinates: many equal distances, where the lower id must come first
+    pts = np.array(data.draw(st.lists(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim), min_size=1, max_size=40)), dtype=np.float64)
+    q = np.array(data.draw(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim)), dtype=np.float64)
+    start = data.draw(st.integers(0, len(pts)))
+    k = data.draw(st.integers(1, 12))
+    d, i = np.full(k, np.nan), np.full(k, -7, dtype=np.int64)
+    n = kernels.nearest_scan(pts, start, len(pts), q, k, d, i)
+    ids = np.arange(start, len(pts))
+    dist = np.sqrt(((pts[start:] - q) ** 2).sum(axis=1))
+    order = np.lexsort((ids, dist))[:k]
+    assert n == min(k, len(ids))
+    np.testing.assert_array_equal(i[:n], ids[order])
+    np.testing.assert_array_equal(d[:n], dist[order])
+
+
+def test_the_tail_scan_refuses_arguments_that_do_not_fit() -> None:
+    from system_pc import kernels
+
+    v, d, i = np.zeros((5, 3)), np.empty(4), np.empty(4, dtype=np.int64)
+    assert kernels.nearest_scan(v, 0, 5, np.zeros(2), 2, d, i) == -1  # query of another dimension
+    assert kernels.nearest_scan(v, 0, 6, np.zeros(3), 2, d, i) == -1  # past the stored rows
+    assert kernels.nearest_scan(v, 3, 2, np.zeros(3), 2, d, i) == -1
+    assert kernels.nearest_scan(v, 0, 5, np.zeros(3), 5, d, i) == -1  # outputs too short
+    assert kernels.nearest_scan(v, 0, 5, np.zeros(3), 0, d, i) == -1
