@@ -10,11 +10,11 @@ forms where one exists). `resolve_picks` also mends the numpy form's clash gate 
 The guided search's remaining per-frame array expressions (its window mask, the picks'
 strengths, the rows' detection thresholds, the confidence and the observation's arrays) are
 kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
-test_track_kernels.py`), as is the situation database's tail scan (`nearest_scan`).
+test_track_kernels.py`).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
 and an array of another type or layout is a TypeError, not a silent second compilation) and
-cached next to this file (``cache=True``: compiling takes 5-10 s on the 2-core development
+cached next to this file (``cache=True``: compiling takes about 17 s on the 2-core development
 machine, a later import loads the machine code in ~1 s; where the folder is not writable numba
 compiles in memory at each start). ``nogil=True``: while a frame is searched the process's
 link threads (zenoh, CAN) keep running.
@@ -966,7 +966,7 @@ def track_outputs(
 
 
 @njit(cache=True, nogil=True)
-def _select(a: np.ndarray, k: int):  # pragma: no cover - compiled
+def _select(a: np.ndarray, k: int) -> float:  # pragma: no cover - compiled
     """The k-th smallest value of ``a`` (the order statistic ``np.partition(a, k)[k]``), by
     quickselect in place: ``a`` is reordered. ``a`` holds no NaN."""
     lo = 0
@@ -1069,38 +1069,3 @@ def row_thresholds(
             v = contrast
         out[r] = v if v > 3.0 else 3.0
     return True
-
-
-@njit("int64(float64[:, ::1], int64, int64, float64[::1], int64, float64[::1], int64[::1])", cache=True, nogil=True)
-def nearest_scan(
-    vectors: np.ndarray, start: int, stop: int, q: np.ndarray, k: int, d_out: np.ndarray, i_out: np.ndarray
-) -> int:  # pragma: no cover - compiled
-    """The ``k`` rows of ``vectors[start:stop]`` nearest to ``q`` (the situation database's tail scan).
-
-    Writes the Euclidean distances, ascending, to ``d_out`` and the row numbers to ``i_out``
-    (equal distances: the lower row first) and returns how many (``min(k, stop - start)``);
-    -1 (nothing written) when the arguments do not fit together. Distances are summed over the
-    dimensions in order (numpy's einsum may group the sum differently: the last bit can differ).
-    """
-    n_rows, dim = vectors.shape
-    if start < 0 or stop > n_rows or start > stop or k < 1 or q.shape[0] != dim or d_out.shape[0] < k or i_out.shape[0] < k:
-        return -1
-    n = 0
-    for i in range(start, stop):
-        acc = 0.0
-        for j in range(dim):
-            t = vectors[i, j] - q[j]
-            acc += t * t
-        d = math.sqrt(acc)
-        if n == k and not d < d_out[k - 1]:
-            continue
-        p = n if n < k else k - 1  # the slot to fill: the end, or the farthest one (dropped)
-        while p > 0 and d < d_out[p - 1]:
-            d_out[p] = d_out[p - 1]
-            i_out[p] = i_out[p - 1]
-            p -= 1
-        d_out[p] = d
-        i_out[p] = i
-        if n < k:
-            n += 1
-    return n

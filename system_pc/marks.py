@@ -859,8 +859,9 @@ class MarkDetector:
         R, W, M = g.n_rows, g.width_px, N_MARKS
         self._cs2 = np.zeros((R, W + 1))
         # the rows' detection thresholds (`kernels.row_thresholds`) sample every 4th start column
-        self._thr_args = (
-            *(np.ascontiguousarray(g.index[k][:, self._sub], dtype=np.int64) for k in ("in_a", "in_b", "l_a", "l_b")),
+        sub_index = {k: np.ascontiguousarray(g.index[k][:, self._sub], dtype=np.int64) for k in ("in_a", "in_b", "l_a", "l_b")}
+        self._thr_args: tuple[IntArray, IntArray, IntArray, IntArray, FloatArray, FloatArray, BoolArray] = (
+            sub_index["in_a"], sub_index["in_b"], sub_index["l_a"], sub_index["l_b"],
             np.ascontiguousarray(g.stripe_px, dtype=np.float64), np.ascontiguousarray(g.flank_px, dtype=np.float64),
             np.ascontiguousarray(g.fits[:, self._sub], dtype=bool),
         )  # fmt: skip
@@ -1001,6 +1002,13 @@ class MarkDetector:
         from the vehicle's odometry); it lets the road's curvature seen before carry over.
         """
         cfg = self.config
+        g = self.geometry
+        if not isinstance(bands, np.ndarray) or bands.shape != (g.n_rows, g.width_px):
+            # the compiled passes index the bands' tables unchecked: refuse any other layout here
+            raise PerceptionInputError(
+                f"mark search: bands of shape {getattr(bands, 'shape', None)} do not fit the scan geometry "
+                f"({g.n_rows} rows x {g.width_px} px); use scan_bands with this detector's geometry"
+            )
         self._travel_m = None if travel_m is None or not math.isfinite(travel_m) else float(min(max(travel_m, 0.0), 10.0))
         self.counters["frames"] += 1
         # why a full search would run: no previous frame (a start, or it was lost) or the guided search failed

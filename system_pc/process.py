@@ -293,8 +293,10 @@ class SystemPc:
         rl = self.runlog
         assert rl is not None  # called only with a run log
         rl.set_frame(frame.header.seq, frame.header.sim_time_s)
-        if frame.jpeg is not None and rl.jpeg(Entities.CAMERA_NOISY, frame.jpeg) and step.marks_xy is not None:
-            rl.marks(Entities.MARKS, step.marks_xy)
+        if frame.jpeg is not None and rl.jpeg(Entities.CAMERA_NOISY, frame.jpeg):
+            marks_xy = step.marks_xy  # formed on request
+            if marks_xy is not None:
+                rl.marks(Entities.MARKS, marks_xy)
         rl.scalar(Entities.ACTION, float(step.action))
         rl.scalar(Entities.SITUATION, float(step.state))
         if step.reward is not None:

@@ -14,8 +14,8 @@ linear scan over the situations added since (the "tail"); the tree is rebuilt in
 the tail reaches ``max(rebuild_min, rebuild_fraction * n_indexed)`` (capped by ``rebuild_max``),
 so growth costs amortised O(log n) per insertion while a query never misses a new situation.
 A rebuild takes tens of milliseconds at 100,000 situations (one frame in 2,048 new situations
-pays it); the tail scan (`system_pc.kernels.nearest_scan`) costs well under a microsecond per hundred
-situations.
+pays it); the tail scan (`system_pc.situation_kernels.nearest_scan`) costs under a microsecond per
+hundred situations.
 ``eps > 0`` asks the tree for an approximate answer (each distance within a factor 1 + eps of
 the true k-th nearest — scipy's guarantee), which is faster in high dimensions.
 
@@ -38,8 +38,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
-from system_pc import kernels
 from system_pc.errors import ConfigError, KnowledgeError, LearningError, SituationCapacityError
+from system_pc.situation_kernels import nearest_scan
 
 CAPACITY_POLICIES = ("reuse-nearest", "raise")
 SCHEMA = 1
@@ -172,7 +172,7 @@ class SituationDatabase:
     # -- input checks ---------------------------------------------------------------------------
     def _point(self, vector: ArrayLike) -> NDArray[np.float64]:
         try:
-            q = np.asarray(vector, dtype=np.float64).reshape(-1)
+            q = np.ascontiguousarray(np.asarray(vector, dtype=np.float64).reshape(-1))  # the scan kernel's layout
         except (TypeError, ValueError) as exc:
             raise LearningError(f"situation vector is not numeric: {exc}") from None
         if q.shape != (self.config.dim,):
@@ -245,7 +245,7 @@ class SituationDatabase:
         if n > n_indexed:
             # the tail, in one compiled scan: its k nearest, sorted by (distance, id)
             d_tail, i_tail = np.empty(k_eff), np.empty(k_eff, dtype=np.int64)
-            kk = kernels.nearest_scan(self._vectors, n_indexed, n, q, k_eff, d_tail, i_tail)
+            kk = nearest_scan(self._vectors, n_indexed, n, q, k_eff, d_tail, i_tail)
             if kk < 0:
                 raise LearningError(f"situation database: a query of {q.shape} does not fit its vectors")
             d_tail, i_tail = d_tail[:kk], i_tail[:kk]

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from system_pc.errors import ConfigError, KnowledgeError, LearningError, SituationCapacityError
+from system_pc.situation_kernels import nearest_scan
 from system_pc.situations import SituationConfig, SituationDatabase
 
 coords = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
@@ -206,15 +207,13 @@ def test_bad_input_and_config() -> None:
 @settings(max_examples=60, deadline=None)
 @given(data=st.data(), dim=st.integers(1, 5))
 def test_the_tail_scan_sorts_by_distance_then_id(data: st.DataObject, dim: int) -> None:
-    from system_pc import kernels
-
     # small integer coordinates: many equal distances, where the lower id must come first
     pts = np.array(data.draw(st.lists(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim), min_size=1, max_size=40)), dtype=np.float64)
     q = np.array(data.draw(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim)), dtype=np.float64)
-    start = data.draw(st.integers(0, len(pts)))
-    k = data.draw(st.integers(1, 12))
+    start = data.draw(st.integers(0, len(pts) - 1))
+    k = data.draw(st.integers(1, max(1, len(pts) - start - 1)))  # mostly fewer than the tail
     d, i = np.full(k, np.nan), np.full(k, -7, dtype=np.int64)
-    n = kernels.nearest_scan(pts, start, len(pts), q, k, d, i)
+    n = nearest_scan(pts, start, len(pts), q, k, d, i)
     ids = np.arange(start, len(pts))
     dist = np.sqrt(((pts[start:] - q) ** 2).sum(axis=1))
     order = np.lexsort((ids, dist))[:k]
@@ -223,12 +222,33 @@ def test_the_tail_scan_sorts_by_distance_then_id(data: st.DataObject, dim: int) 
     np.testing.assert_array_equal(d[:n], dist[order])
 
 
-def test_the_tail_scan_refuses_arguments_that_do_not_fit() -> None:
-    from system_pc import kernels
+def test_equal_distances_at_the_kth_place_keep_the_lower_ids() -> None:
+    # 20 situations on a circle around the query, all at distance 1: the first k ids win
+    angles = np.linspace(0.0, 2.0 * np.pi, 20, endpoint=False)
+    pts = np.column_stack([np.cos(angles), np.sin(angles)]).round(0)  # (+-1, 0) and (0, +-1) only
+    for k in (1, 3, 7):
+        d, i = np.empty(k), np.empty(k, dtype=np.int64)
+        assert nearest_scan(pts, 0, len(pts), np.zeros(2), k, d, i) == k
+        dist = np.hypot(pts[:, 0], pts[:, 1])
+        np.testing.assert_array_equal(i, np.lexsort((np.arange(len(pts)), dist))[:k])
+    pts = np.zeros((20, 3))  # every one at the same distance
+    d, i = np.empty(3), np.empty(3, dtype=np.int64)
+    assert nearest_scan(pts, 4, 20, np.ones(3), 3, d, i) == 3
+    assert i.tolist() == [4, 5, 6]
 
+
+def test_a_strided_query_vector_is_accepted() -> None:
+    db = filled([[0.0, 0.0], [3.0, 4.0], [1.0, 1.0]])
+    grid = np.array([[3.0, 9.0], [4.0, 9.0]])
+    d, ids = db.query(grid[:, 0], 2)  # a column: a non-contiguous view
+    assert ids.tolist() == [1, 2]
+    assert db.match(grid[:, 0], 1, grow=False).state == 1
+
+
+def test_the_tail_scan_refuses_arguments_that_do_not_fit() -> None:
     v, d, i = np.zeros((5, 3)), np.empty(4), np.empty(4, dtype=np.int64)
-    assert kernels.nearest_scan(v, 0, 5, np.zeros(2), 2, d, i) == -1  # query of another dimension
-    assert kernels.nearest_scan(v, 0, 6, np.zeros(3), 2, d, i) == -1  # past the stored rows
-    assert kernels.nearest_scan(v, 3, 2, np.zeros(3), 2, d, i) == -1
-    assert kernels.nearest_scan(v, 0, 5, np.zeros(3), 5, d, i) == -1  # outputs too short
-    assert kernels.nearest_scan(v, 0, 5, np.zeros(3), 0, d, i) == -1
+    assert nearest_scan(v, 0, 5, np.zeros(2), 2, d, i) == -1  # query of another dimension
+    assert nearest_scan(v, 0, 6, np.zeros(3), 2, d, i) == -1  # past the stored rows
+    assert nearest_scan(v, 3, 2, np.zeros(3), 2, d, i) == -1
+    assert nearest_scan(v, 0, 5, np.zeros(3), 5, d, i) == -1  # outputs too short
+    assert nearest_scan(v, 0, 5, np.zeros(3), 0, d, i) == -1

@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from system_pc import kernels
 from system_pc.camera_model import CameraModel
+from system_pc.errors import PerceptionInputError
 from system_pc.marks import MarkDetector
 
 M, R = 3, 16
@@ -99,6 +100,10 @@ def detector() -> MarkDetector:
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 2**32 - 1), st.floats(5.0, 250.0), st.floats(0.0, 60.0), st.booleans())
+# faint noise on a bright row: the brightness term sets the threshold (its order statistic matters)
+@example(1, 150.0, 0.5, False)
+@example(2, 200.0, 1.5, False)
+@example(3, 120.0, 0.1, False)
 def test_row_thresholds_equal_the_numpy_partition_form(detector: MarkDetector, seed: int, level: float, noise: float, quantised: bool) -> None:
     rng = np.random.default_rng(seed)
     g = detector.geometry
@@ -110,7 +115,8 @@ def test_row_thresholds_equal_the_numpy_partition_form(detector: MarkDetector, s
     kernels.row_cumsum(bands, cs)
     out = np.full(g.n_rows, np.nan)
     cfg = detector.config
-    assert kernels.row_thresholds(cs.ravel(), *detector._thr_args, bands, cfg.threshold_sigma, cfg.min_contrast_rel, out)
+    t = detector._thr_args
+    assert kernels.row_thresholds(cs.ravel(), t[0], t[1], t[2], t[3], t[4], t[5], t[6], bands, cfg.threshold_sigma, cfg.min_contrast_rel, out)
     np.testing.assert_array_equal(out, _row_stats_numpy(detector, cs.ravel(), bands))
 
 
@@ -135,9 +141,20 @@ def test_the_kernels_refuse_arrays_that_do_not_fit(detector: MarkDetector) -> No
     g = detector.geometry
     bands = np.zeros((g.n_rows, g.width_px), dtype=np.float32)
     cs = np.zeros((g.n_rows, g.width_px + 1))
-    args = list(detector._thr_args)
+    in_a, in_b, l_a, l_b, stripe, flank, fits = detector._thr_args
     out = np.empty(g.n_rows)
-    assert not kernels.row_thresholds(cs.ravel()[:-50], *args, bands, 3.0, 0.1, out)  # indices past the sums
-    assert not kernels.row_thresholds(cs.ravel(), *args, bands[:-1], 3.0, 0.1, out)
-    args[0] = args[0][:, :-1].copy()
-    assert not kernels.row_thresholds(cs.ravel(), *args, bands, 3.0, 0.1, out)
+
+    def thresholds(sums: np.ndarray, first: np.ndarray, b: np.ndarray) -> bool:
+        return bool(kernels.row_thresholds(sums, first, in_b, l_a, l_b, stripe, flank, fits, b, 3.0, 0.1, out))
+
+    assert thresholds(cs.ravel(), in_a, bands)
+    assert not thresholds(cs.ravel()[:-50], in_a, bands)  # indices past the sums
+    assert not thresholds(cs.ravel(), in_a, bands[:-1])
+    assert not thresholds(cs.ravel(), in_a[:, :-1].copy(), bands)
+
+
+def test_bands_of_another_layout_are_refused_before_any_kernel(detector: MarkDetector) -> None:
+    g = detector.geometry
+    for bad in (np.zeros((g.n_rows - 1, g.width_px), np.float32), np.zeros((g.n_rows, g.width_px + 8), np.float32), [[0.0]]):
+        with pytest.raises(PerceptionInputError, match="do not fit the scan geometry"):
+            detector.detect(bad)  # type: ignore[arg-type]
