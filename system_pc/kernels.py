@@ -8,8 +8,8 @@ the row predictor, the Hough votes and the curvature basis follow; their floatin
 results differ from the numpy forms by rounding only (tests compare them with independent numpy
 forms where one exists). `resolve_picks` also mends the numpy form's clash gate (see there).
 The guided search's remaining per-frame array expressions (its window mask, the picks'
-strengths, the rows' detection thresholds, the confidence and the observation's arrays) are
-kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
+strengths, the rows' detection thresholds, the confidence (the full search's too) and the
+observation's arrays) are kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
 test_track_kernels.py`).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
@@ -900,6 +900,42 @@ def window_strength(valid: np.ndarray, sv: np.ndarray, thr: np.ndarray, out: np.
 
 
 @njit(
+    "Tuple((float64, int64))(boolean[:, ::1], float64[:, ::1], boolean[:, ::1], boolean[::1], float64, int64)",
+    cache=True,
+    nogil=True,
+)
+def track_confidence(
+    inl: np.ndarray, pred: np.ndarray, valid: np.ndarray, solid: np.ndarray, width_px: float, n_inl: int
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """A mark search's confidence and its number of valid picks (`MarkDetector._confidence`).
+
+    The confidence is the share of the in-view solid-mark cells (``pred`` finite, within 2 px of
+    the image's sides; ``solid`` (M,) per mark) that have an inlier, times
+    ``n_inl / max(valid picks, 1)``. (-1.0, -1) when the shapes do not fit together.
+    """
+    M, R = inl.shape
+    if pred.shape[0] != M or pred.shape[1] != R or valid.shape[0] != M or valid.shape[1] != R or solid.shape[0] != M:
+        return -1.0, -1
+    lo = 2.0
+    hi = width_px - 2.0
+    n_view = 0
+    n_seen = 0
+    n_valid = 0
+    for m in range(M):
+        for r in range(R):
+            p = pred[m, r]
+            if solid[m] and np.isfinite(p) and p >= lo and p <= hi:
+                n_view += 1
+                if inl[m, r]:
+                    n_seen += 1
+            if valid[m, r]:
+                n_valid += 1
+    seen = float(n_seen) / n_view if n_view else 0.0
+    share = float(n_inl) / max(n_valid, 1)
+    return seen * share, n_valid
+
+
+@njit(
     "Tuple((float64, int64))(boolean[:, ::1], float64[:, ::1], boolean[:, ::1], boolean[::1], float64, int64,"
     " float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1],"
     " float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])",
@@ -924,32 +960,19 @@ def track_outputs(
 ) -> tuple[float, int]:  # pragma: no cover - compiled
     """The guided search's result from its inliers: (confidence, number of valid picks).
 
-    ``cols``/``left``/``right`` = ``centre``/``x1``/``x2`` where ``inl`` else NaN, ``kept`` =
-    ``strength`` where ``inl`` else 0. The confidence is `MarkDetector._confidence`'s, with the
-    same operations in the same order: the share of in-view solid-mark cells (``pred`` finite,
-    within 2 px of the image's sides) that have an inlier, times ``n_inl / max(valid picks, 1)``.
-    (-1.0, -1) (nothing written) when the shapes do not fit together.
+    The confidence as `track_confidence`; ``cols``/``left``/``right`` = ``centre``/``x1``/``x2``
+    where ``inl`` else NaN, ``kept`` = ``strength`` where ``inl`` else 0. (-1.0, -1) (nothing
+    written) when the shapes do not fit together.
     """
     M, R = inl.shape
-    for a in (pred, centre, x1, x2, strength, cols, left, right, kept):
+    for a in (centre, x1, x2, strength, cols, left, right, kept):
         if a.shape[0] != M or a.shape[1] != R:
             return -1.0, -1
-    if valid.shape[0] != M or valid.shape[1] != R or solid.shape[0] != M:
+    confidence, n_valid = track_confidence(inl, pred, valid, solid, width_px, n_inl)
+    if n_valid < 0:
         return -1.0, -1
-    lo = 2.0
-    hi = width_px - 2.0
-    n_view = 0
-    n_seen = 0
-    n_valid = 0
     for m in range(M):
         for r in range(R):
-            p = pred[m, r]
-            if solid[m] and np.isfinite(p) and p >= lo and p <= hi:
-                n_view += 1
-                if inl[m, r]:
-                    n_seen += 1
-            if valid[m, r]:
-                n_valid += 1
             if inl[m, r]:
                 cols[m, r] = centre[m, r]
                 left[m, r] = x1[m, r]
@@ -960,9 +983,7 @@ def track_outputs(
                 left[m, r] = np.nan
                 right[m, r] = np.nan
                 kept[m, r] = 0.0
-    seen = float(n_seen) / n_view if n_view else 0.0
-    share = float(n_inl) / max(n_valid, 1)
-    return seen * share, n_valid
+    return confidence, n_valid
 
 
 @njit(cache=True, nogil=True)

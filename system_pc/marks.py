@@ -870,7 +870,6 @@ class MarkDetector:
         self._gate_hi = np.ascontiguousarray(np.broadcast_to(self._gate_px[None, :], (M, R)))
         self._windows_key: object = None
         self._windows_cache: tuple[FloatArray, FloatArray, FloatArray | None] = (self._gate_lo, self._gate_hi, None)
-        self._solid_col = self._solid[:, None]
         self._solid_k = np.ascontiguousarray(self._solid, dtype=bool)
         self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
         self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
@@ -1303,13 +1302,17 @@ class MarkDetector:
             return None
         return params, inl, pick, pred, confidence
 
-    def _confidence(self, inl: BoolArray, pred: FloatArray, valid: BoolArray, n_inliers: int | None = None) -> float:
-        view = self._in_view(pred) & self._solid_col
-        n_view = int(np.count_nonzero(view))
-        seen = float(np.count_nonzero(inl & view)) / n_view if n_view else 0.0
-        n_inl = int(np.count_nonzero(inl)) if n_inliers is None else n_inliers
-        share = float(n_inl) / max(int(np.count_nonzero(valid)), 1)
-        return seen * share
+    def _confidence(self, inl: BoolArray, pred: FloatArray, valid: BoolArray) -> float:
+        """The share of in-view solid-mark cells with an inlier, times the inliers' share of the
+        valid picks (`kernels.track_confidence`; the guided search gets it with its outputs)."""
+        inl_k = np.ascontiguousarray(inl, dtype=bool)
+        confidence, n_valid = kernels.track_confidence(
+            inl_k, _kernel_array(pred), np.ascontiguousarray(valid, dtype=bool), self._solid_k,
+            float(self.geometry.width_px), int(np.count_nonzero(inl_k)),
+        )  # fmt: skip
+        if n_valid < 0:
+            raise RuntimeError("mark search: the road prediction does not fit the scan geometry")
+        return float(confidence)
 
     def _acceptable(self, params: FloatArray, inl: BoolArray, confidence: float) -> bool:
         return self._acceptable_counts(params, int(np.count_nonzero(inl)), int(np.count_nonzero(inl.any(axis=0))), confidence)

@@ -138,6 +138,10 @@ def test_the_kernels_refuse_arrays_that_do_not_fit(detector: MarkDetector) -> No
         np.ones((M, R), dtype=bool), ok, np.ones((M, R), dtype=bool), SOLID, 320.0, 1, ok, ok, ok, ok, ok, ok, ok, short
     )
     assert (conf, n) == (-1.0, -1)
+    full = np.ones((M, R), dtype=bool)
+    assert kernels.track_confidence(full, short, full, SOLID, 320.0, 1) == (-1.0, -1)  # a short prediction
+    assert kernels.track_outputs(full, short, full, SOLID, 320.0, 1, ok, ok, ok, ok, ok, ok, ok, ok) == (-1.0, -1)
+    assert kernels.track_confidence(full, ok, full, SOLID[:2], 320.0, 1) == (-1.0, -1)
     g = detector.geometry
     bands = np.zeros((g.n_rows, g.width_px), dtype=np.float32)
     cs = np.zeros((g.n_rows, g.width_px + 1))
