@@ -402,6 +402,37 @@ def open_bus(config: CanBusConfig) -> can.BusABC:
         raise CanBusError(f"cannot open CAN bus {config.description}: {_explain(config, exc)}") from exc
 
 
+def shutdown_bus(bus: can.BusABC) -> None:
+    """Shut ``bus`` down, also when its hub is already gone; safe to call twice."""
+    try:
+        bus.shutdown()
+    except Exception:
+        # A remote bus whose hub is already gone fails to say goodbye. Close its socket and
+        # mark it shut down, so that its finaliser does not try again.
+        sock = getattr(bus, "socket", None)
+        if isinstance(sock, socket.socket):
+            sock.close()
+        with contextlib.suppress(Exception):
+            can.BusABC.shutdown(bus)
+
+
+@contextlib.contextmanager
+def opened_bus(config: CanBusConfig) -> Iterator[can.BusABC]:
+    """`open_bus` as a context: one bus (one hub connection, one socket) that a process's
+    sending and receiving ends share, shut down on exit.
+
+    One connection per node, as a node has one CAN controller: the hub relays every frame to
+    every other connection, so a send-only connection would be sent every frame on the bus,
+    never read, until its socket buffers filled and the hub queued for it without bound; and
+    a node does not receive its own frames back.
+    """
+    bus = open_bus(config)
+    try:
+        yield bus
+    finally:
+        shutdown_bus(bus)
+
+
 def _explain(config: CanBusConfig, exc: Exception) -> str:
     if isinstance(exc, OSError) and exc.errno == errno.EAFNOSUPPORT:
         return (

@@ -17,10 +17,8 @@ managers; closing twice is safe.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import operator
-import socket
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -29,7 +27,7 @@ from typing import TYPE_CHECKING, Self, SupportsIndex
 
 import can
 
-from bridge.can_bus import CanBusConfig, open_bus
+from bridge.can_bus import CanBusConfig, open_bus, shutdown_bus
 from bridge.can_codec import (
     CanCodec,
     CanPayload,
@@ -118,16 +116,7 @@ class _Endpoint:
             return
         self._closed = True
         if self._owns_bus:
-            try:
-                self._bus.shutdown()
-            except Exception:
-                # A remote bus whose hub is already gone fails to say goodbye. Close its
-                # socket and mark it shut down, so that its finaliser does not try again.
-                sock = getattr(self._bus, "socket", None)
-                if isinstance(sock, socket.socket):
-                    sock.close()
-                with contextlib.suppress(Exception):
-                    can.BusABC.shutdown(self._bus)
+            shutdown_bus(self._bus)
 
     def __enter__(self) -> Self:
         return self

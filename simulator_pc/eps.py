@@ -210,13 +210,21 @@ class Eps:
             logger.warning("EPS watchdog recovered at frame_seq %d", frame_seq)
         return True
 
-    def reset(self) -> None:
+    def reset(self, *, keep_watchdog: bool = False) -> None:
         """Episode reset: wheels straight, watchdog disarmed, counter and sequence forgotten.
 
         The simulator calls it when it resets the vehicle (and when it restarts its frame
-        numbering); the statistics are kept.
+        numbering); the statistics are kept. ``keep_watchdog=True`` keeps the watchdog as it
+        is (armed, the time of the last valid command, tripped or not): a vehicle reset is no
+        sign of life from the System-PC, so one that died just before the reset is still
+        reported, and one that is silent stays faulted until it sends again.
         """
+        if not keep_watchdog:
+            self._reset_state()
+            return
+        watchdog = (self._time, self._last_valid, self._faulted)
         self._reset_state()
+        self._time, self._last_valid, self._faulted = watchdog
 
     # ------------------------------------------------------------------ outputs
 

@@ -177,9 +177,9 @@ def _field_problem(name: str, value: Any) -> str | None:
     return problem
 
 
-_STAGES = ("render", "noise", "encode", "state_send", "publish", "log", "command_wait", "pace", "step")
-"""The frame loop's steps, timed per frame: render, analog noise, telemetry + JPEG + header,
-VEHICLE_STATE out on CAN, video + telemetry publish, the rerun log, waiting for the command
+_STAGES = ("state_send", "render", "noise", "encode", "publish", "log", "command_wait", "pace", "step")
+"""The frame loop's steps, timed per frame: VEHICLE_STATE out on CAN, render, analog noise,
+JPEG + header, video + telemetry publish, the rerun log, waiting for the command
 (lockstep) or for the next tick (real time), and the EPS + vehicle step."""
 
 STATS_WINDOW = 20_000
@@ -245,6 +245,7 @@ class SimulatorPc:
         self.stop_requested = True
 
     def run(self) -> dict[str, Any]:
+        from bridge.can_bus import opened_bus
         from bridge.can_codec import NodeState, VehicleState
         from bridge.frame import encode_frame
         from bridge.steering_link import SteeringReceiver, VehicleStateSender
@@ -256,8 +257,9 @@ class SimulatorPc:
         t_start = time.monotonic()
         with (
             open_session(zcfg) as session,
-            SteeringReceiver.open(self.can_config, self.eps) as receiver,
-            VehicleStateSender.open(self.can_config) as state_tx,
+            opened_bus(self.can_config) as bus,  # one CAN connection for both directions
+            SteeringReceiver(bus, self.eps) as receiver,
+            VehicleStateSender(bus) as state_tx,
             VideoPublisher(session, cfg.vehicle_id) as video,
             TelemetryPublisher(session, cfg.vehicle_id) as telemetry,
         ):
@@ -278,19 +280,12 @@ class SimulatorPc:
             last_status = time.monotonic()
             while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
                 seq = self.frames
-                t0 = time.perf_counter()
-                image = self.sim.render()
-                t1 = time.perf_counter()
-                noisy, record = self.link.apply(image)
-                t2 = time.perf_counter()
                 tel = self.sim.telemetry()
-                jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
-                if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
-                    jpeg = self._corrupt(jpeg)
-                    self.corrupted += 1
-                t3 = time.perf_counter()
-                # VEHICLE_STATE for frame N goes out before frame N itself, so the System-PC
-                # knows whether N starts a new episode when N arrives
+                # VEHICLE_STATE for frame N goes out before frame N is even rendered (the state
+                # is already known): it crosses the hub while the picture is rendered, noised
+                # and encoded, so it is at the System-PC before the frame, which must know
+                # whether N starts a new episode when N arrives
+                ts = time.perf_counter()
                 with self._eps_lock:
                     eps_fault = self.eps.faulted
                 state_tx.send(
@@ -300,14 +295,23 @@ class SimulatorPc:
                     )
                 )
                 self._episode_reset_flag = False
-                t4 = time.perf_counter()
+                t0 = time.perf_counter()
+                image = self.sim.render()
+                t1 = time.perf_counter()
+                noisy, record = self.link.apply(image)
+                t2 = time.perf_counter()
+                jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
+                if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
+                    jpeg = self._corrupt(jpeg)
+                    self.corrupted += 1
+                t3 = time.perf_counter()
                 t_pub = time.monotonic()
                 video.publish(jpeg, header)
                 telemetry.publish({"seq": seq, **tel.as_dict()})
-                t5 = time.perf_counter()
+                t4 = time.perf_counter()
                 if self.runlog is not None:
                     self._log(seq, jpeg, tel)
-                t6 = time.perf_counter()
+                t5 = time.perf_counter()
                 if self._lockstep:
                     if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
                         self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
@@ -325,21 +329,21 @@ class SimulatorPc:
                         self._stop_event.wait(remaining)
                     if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
                         next_tick = time.monotonic()
-                t7 = time.perf_counter()
+                t6 = time.perf_counter()
                 lap_before = self.sim.lap
                 with self._eps_lock:
                     target = self.eps.target_steer_rad()
                 self.sim.step(target)
-                t8 = time.perf_counter()
+                t7 = time.perf_counter()
                 st = self.stage_ms
+                st["state_send"].append((t0 - ts) * 1e3)
                 st["render"].append((t1 - t0) * 1e3)
                 st["noise"].append((t2 - t1) * 1e3)
                 st["encode"].append((t3 - t2) * 1e3)
-                st["state_send"].append((t4 - t3) * 1e3)
-                st["publish"].append((t5 - t4) * 1e3)
-                st["log"].append((t6 - t5) * 1e3)
-                st["command_wait" if self._lockstep else "pace"].append((t7 - t6) * 1e3)
-                st["step"].append((t8 - t7) * 1e3)
+                st["publish"].append((t4 - t3) * 1e3)
+                st["log"].append((t5 - t4) * 1e3)
+                st["command_wait" if self._lockstep else "pace"].append((t6 - t5) * 1e3)
+                st["step"].append((t7 - t6) * 1e3)
                 self.frames += 1
                 self._abs_offset_sum += abs(self.sim.d_m)
                 self._abs_offset_n += 1
@@ -412,7 +416,9 @@ class SimulatorPc:
         self._episode_time_base += self.sim.sim_time_s
         self.sim.reset(self.rng)
         with self._eps_lock:
-            self.eps.reset()
+            # the new episode starts with the wheels straight; the watchdog keeps counting from
+            # the last command, so a System-PC that died just before the reset is still reported
+            self.eps.reset(keep_watchdog=True)
         self.episodes += 1
         self._episode_reset_flag = True
 

@@ -177,6 +177,7 @@ class SystemPc:
         return learner, checkpointer
 
     def run(self) -> dict[str, Any]:
+        from bridge.can_bus import opened_bus
         from bridge.can_codec import NodeState
         from bridge.sources import open_frame_source
         from bridge.steering_link import SteeringSender, VehicleStateReceiver
@@ -190,8 +191,9 @@ class SystemPc:
         last_status = 0.0
         with (
             open_frame_source(a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record, gray=True) as source,
-            SteeringSender.open(self.can_config) as sender,
-            VehicleStateReceiver.open(self.can_config) as states,
+            opened_bus(self.can_config) as bus,  # one CAN connection for both directions
+            SteeringSender(bus) as sender,
+            VehicleStateReceiver(bus) as states,
         ):
             print(f"system-pc ready video={a.video} can={self.can_config.description}", flush=True)
             episode_start = True

@@ -207,6 +207,22 @@ def test_reset_centres_the_wheels_and_forgets_the_sequence() -> None:
     assert eps.target_steer_rad() == pytest.approx(-MAX)
 
 
+def test_an_episode_reset_that_keeps_the_watchdog_still_trips_and_stays_tripped() -> None:
+    eps, clock = make_eps(watchdog_s=0.1)
+    eps.on_frame(steer_frame(0, 500, 7))
+    clock.t = 0.06
+    eps.reset(keep_watchdog=True)  # the vehicle is reset 60 ms after the last command
+    assert eps.target_steer_rad() == 0.0 and eps.armed and eps.last_frame_seq is None
+    clock.t = 0.11
+    assert eps.faulted and eps.stats.watchdog_trips == 1  # counted from the command, not the reset
+    eps.reset(keep_watchdog=True)
+    assert eps.faulted and eps.target_steer_rad() == 0.0  # a reset is no sign of life
+    assert eps.on_frame(steer_frame(10, 0, 7))  # new numbering, the counter goes on: recovered
+    assert not eps.faulted and eps.stats.recoveries == 1
+    clock.t = 0.2
+    assert eps.target_steer_rad() == pytest.approx(-MAX)
+
+
 def test_time_running_backwards_changes_nothing() -> None:
     eps, clock = make_eps(rate=1.0, watchdog_s=10.0)
     clock.t = 1.0
