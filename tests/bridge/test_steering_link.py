@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import uuid
 from collections.abc import Iterator
 
@@ -9,7 +10,7 @@ import can
 import numpy as np
 import pytest
 
-from bridge.can_bus import CanBusConfig
+from bridge.can_bus import CanBusConfig, opened_bus
 from bridge.can_codec import (
     STEERING_CMD_ID,
     NodeState,
@@ -210,3 +211,44 @@ def test_contract_commands_and_states_round_trip_in_order(link_config: CanBusCon
         assert [s.frame_seq for s in states] == list(range(100))
         assert eps.stats.accepted == 100 and eps.stats.rejected_total == 0
         assert state_rx.stats.rejected_total == 0 and state_rx.stats.lost == 0
+
+
+def test_a_node_shares_one_bus_between_its_two_ends(link_config: CanBusConfig) -> None:
+    """As the two processes do: one connection per node, its receiving end on a thread of its
+    own (the simulator's EPS thread) while the node sends on the same bus. A node never gets
+    its own frames back, and neither end loses or reorders anything."""
+    eps = Eps(0.4, 1e6, watchdog_s=30.0)
+    n = 200
+    with opened_bus(link_config) as system_bus, opened_bus(link_config) as simulator_bus:
+        tx, state_rx = SteeringSender(system_bus), VehicleStateReceiver(system_bus)
+        rx, state_tx = SteeringReceiver(simulator_bus, eps), VehicleStateSender(simulator_bus)
+        failures: list[BaseException] = []
+
+        def eps_thread() -> None:
+            try:
+                accepted = 0
+                for _ in range(2000):
+                    accepted += rx.feed(rx.receive(0.05))
+                    if accepted >= n:
+                        return
+            except BaseException as exc:  # reported by the test below
+                failures.append(exc)
+
+        worker = threading.Thread(target=eps_thread)
+        worker.start()
+        states: list[VehicleState] = []
+        for seq in range(n):
+            state_tx.send(VehicleState(3.0, 0.0, frame_seq=seq))  # the simulator's main thread
+            tx.send(seq % 11, seq)
+            for _ in range(50):
+                got = state_rx.poll(0.2)
+                states += got
+                if got:
+                    break
+        worker.join(30.0)
+        assert not worker.is_alive() and failures == []
+        assert [s.frame_seq for s in states] == list(range(n))
+        assert eps.stats.accepted == n and eps.stats.rejected_total == 0 and eps.last_frame_seq == n - 1
+        assert eps.stats.ignored == 0  # the simulator's own VEHICLE_STATEs never came back to it
+        assert state_rx.stats.ignored == 0 and state_rx.stats.rejected_total == 0  # nor the commands
+    assert system_bus._is_shutdown and simulator_bus._is_shutdown
