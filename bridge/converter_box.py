@@ -62,6 +62,8 @@ HUB_CHANNEL: Final = "vcan0"
 READY_PREFIX: Final = "converter-box ready"
 READABLE_LOG_SUFFIXES: Final = (".log", ".asc", ".blf", ".csv", ".trc", ".db")
 _POLL_S: Final = 0.1
+_LOG_BATCH_S: Final = 0.02
+"""The traffic logger takes the frames queued for it this often [s]."""
 _CLOSE_WAIT_S: Final = 3.0
 
 
@@ -256,9 +258,11 @@ class _TrafficLogger:
                 logger.error("log file write failed, logging stopped: %s", self.write_error)
 
     def _run(self) -> None:
-        while not self._stop.is_set():
-            msg = self._bus.recv(_POLL_S)
-            if msg is not None:
+        # In batches, not per frame: a logger woken by every frame would take the GIL from
+        # the relay threads at the very moment they forward that frame, on the latency path.
+        # Frames wait in the bus's queue in order, stamped when they were sent.
+        while not self._stop.wait(_LOG_BATCH_S):
+            while (msg := self._bus.recv(0.0)) is not None:
                 self._handle(msg)
 
     def stop(self) -> None:
