@@ -10,7 +10,9 @@ forms where one exists). `resolve_picks` also mends the numpy form's clash gate 
 The guided search's remaining per-frame array expressions (its window mask, the picks'
 strengths, the rows' detection thresholds, the confidence (the full search's too) and the
 observation's arrays) are kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
-test_track_kernels.py`).
+test_track_kernels.py`), and so is the second half of the full search's candidate pass
+(`stripe_candidates`: peaks, suppression, centres, edges, layout; `tests/system_pc/
+test_candidate_kernels.py`).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
 and an array of another type or layout is a TypeError, not a silent second compilation) and
@@ -1090,3 +1092,151 @@ def row_thresholds(
             v = contrast
         out[r] = v if v > 3.0 else 3.0
     return True
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _d_at(cs: np.ndarray, d_m: np.ndarray, d_p: np.ndarray, in_a: np.ndarray, dfits: np.ndarray, r: int, c: int, k: float) -> float:  # pragma: no cover
+    """The box derivative of row r at column c, as ``find_candidates`` forms it (0 where it does not fit)."""
+    if not dfits[r, c]:
+        return 0.0
+    return (cs[d_p[r, c]] - 2.0 * cs[in_a[r, c]] + cs[d_m[r, c]]) / k
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _vertex(a: float, b: float, c: float) -> float:  # pragma: no cover - compiled
+    """Sub-pixel offset of the extremum of a parabola through (-1, a), (0, b), (1, c), in [-0.5, 0.5]."""
+    den = a - 2.0 * b + c
+    off = 0.5 * (a - c) / den if abs(den) > 1e-9 else 0.0
+    return min(max(off, -0.5), 0.5)
+
+
+@njit(
+    "int64(float64[:, ::1], float64[::1], float64, float64[::1], int64[:, ::1], int64[:, ::1], int64[:, ::1],"
+    " boolean[:, ::1], int64[::1], int64[::1], float64[::1], float64[:, ::1], float64[:, ::1], float64[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def stripe_candidates(
+    stripe: np.ndarray,
+    thr: np.ndarray,
+    low_ratio: float,
+    cs: np.ndarray,
+    d_m: np.ndarray,
+    d_p: np.ndarray,
+    in_a: np.ndarray,
+    dfits: np.ndarray,
+    operator_px: np.ndarray,
+    stripe_px: np.ndarray,
+    max_width_px: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    strength: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """The full search's mark candidates from the rows' stripe responses (`marks.find_candidates`).
+
+    Per row r of ``stripe`` (R, W + 1): the local maxima above ``thr[r] * low_ratio`` at columns
+    1 .. W - 1, strongest first (ties: leftmost first); a maximum closer than 0.75 x
+    ``max_width_px[r]`` to any stronger one of the row is dropped (whether that one was kept or
+    not); the stripe centre from a parabola through the peak; the strongest rising and falling
+    edge of the box derivative (``cs`` the flat cumulative sums, ``d_m``/``d_p``/``in_a`` its
+    index tables, ``dfits`` where it fits) within ceil(max width / 2 + 1) px of the centre,
+    each to sub-pixel by a parabola, taken when both are at least 0.3 x the peak and in order
+    (else the expected width about the centre); a mark cut by the border or wider than the
+    widest plausible one is no candidate. Row r's candidates go strongest first into columns
+    0, 1, ... of ``left``, ``right`` and ``strength`` (peak / ``thr[r]``), as many as those
+    have columns; unused cells are NaN, NaN, 0. The same arithmetic in the same order as the
+    numpy form (``tests/system_pc/test_track_kernels.py``), so the results are equal bit for
+    bit. Returns the columns used (0: no candidate at all), -1 when the arrays do not fit.
+    """
+    R = stripe.shape[0]
+    W = stripe.shape[1] - 1
+    cap = left.shape[1]
+    n_cs = cs.shape[0]
+    if W < 2 or cap < 1 or thr.shape[0] != R or operator_px.shape[0] != R or stripe_px.shape[0] != R or max_width_px.shape[0] != R:
+        return -1
+    for t in (d_m, d_p, in_a):
+        if t.shape[0] != R or t.shape[1] != W + 1:
+            return -1
+    if dfits.shape[0] != R or dfits.shape[1] != W + 1:
+        return -1
+    for t2 in (left, right, strength):
+        if t2.shape[0] != R or t2.shape[1] != cap:
+            return -1
+    for r in range(R):
+        for c in range(W + 1):
+            if dfits[r, c] and not (0 <= d_m[r, c] < n_cs and 0 <= d_p[r, c] < n_cs and 0 <= in_a[r, c] < n_cs):
+                return -1
+    left[:] = np.nan
+    right[:] = np.nan
+    strength[:] = 0.0
+    px = np.empty(W, np.int64)
+    sv = np.empty(W)
+    kept = np.empty(W, np.bool_)
+    used = 0
+    for r in range(R):
+        low = thr[r] * low_ratio
+        n = 0
+        for x in range(1, W):
+            s = stripe[r, x]
+            if s > low and s >= stripe[r, x - 1] and s > stripe[r, x + 1]:
+                # insertion by strength, stable: a later (further right) equal one goes after
+                j = n
+                while j > 0 and sv[j - 1] < s:
+                    px[j] = px[j - 1]
+                    sv[j] = sv[j - 1]
+                    j -= 1
+                px[j] = x
+                sv[j] = s
+                n += 1
+        wgap = max_width_px[r] * 0.75
+        for i in range(n):
+            kept[i] = True
+            for j in range(i):
+                if np.float64(abs(px[i] - px[j])) < wgap:
+                    kept[i] = False
+                    break
+        k = np.float64(operator_px[r])
+        kr = operator_px[r]
+        half = stripe_px[r] / 2.0
+        reach = np.int64(math.ceil(max_width_px[r] / 2.0 + 1.0))
+        rank = 0
+        for i in range(n):
+            if not kept[i]:
+                continue
+            p = px[i]
+            v = sv[i]
+            centre0 = np.float64(p) + _vertex(stripe[r, p - 1], v, stripe[r, p + 1]) + half
+            c_int = np.int64(np.rint(centre0))
+            e1i = min(max(c_int, 1), W - 1)
+            best1 = _d_at(cs, d_m, d_p, in_a, dfits, r, e1i, k)
+            e2i = e1i
+            best2 = -best1
+            for o in range(1, reach + 1):
+                li = min(max(c_int - o, 1), W - 1)
+                dl = _d_at(cs, d_m, d_p, in_a, dfits, r, li, k)
+                if dl > best1:
+                    best1 = dl
+                    e1i = li
+                ri = min(max(c_int + o, 1), W - 1)
+                dr = -_d_at(cs, d_m, d_p, in_a, dfits, r, ri, k)
+                if dr > best2:
+                    best2 = dr
+                    e2i = ri
+            e1 = np.float64(e1i) + _vertex(
+                _d_at(cs, d_m, d_p, in_a, dfits, r, max(e1i - 1, 0), k), best1, _d_at(cs, d_m, d_p, in_a, dfits, r, min(e1i + 1, W), k)
+            )
+            e2 = np.float64(e2i) + _vertex(
+                _d_at(cs, d_m, d_p, in_a, dfits, r, max(e2i - 1, 0), k), -best2, _d_at(cs, d_m, d_p, in_a, dfits, r, min(e2i + 1, W), k)
+            )
+            if best1 >= 0.3 * v and best2 >= 0.3 * v and e2 > e1:
+                x1, x2 = e1, e2
+            else:
+                x1, x2 = centre0 - half, centre0 + half
+            if x1 >= kr + 1 and x2 <= W - kr - 1 and x2 - x1 <= max_width_px[r] + 1.0:
+                if rank < cap:
+                    left[r, rank] = x1
+                    right[r, rank] = x2
+                    strength[r, rank] = v / thr[r]
+                rank += 1
+        used = max(used, min(rank, cap))
+    return used

@@ -444,6 +444,30 @@ def find_candidates(
     Candidates down to ``low_ratio`` times the threshold are returned (for the window search);
     `Candidates.strength` is relative to the full threshold.
     """
+    R = bands.shape[0]
+    stripe, thr, cs = stripe_responses(bands, geometry, config)
+    ix = geometry.index
+    # the peaks, their suppression, centres, edges and the padded layout: one compiled pass
+    # (`kernels.stripe_candidates`; the numpy form it replaced is its test's reference)
+    cap = config.max_candidates_per_row
+    left, right, st = np.empty((R, cap)), np.empty((R, cap)), np.empty((R, cap))
+    C = kernels.stripe_candidates(
+        stripe, thr, float(low_ratio), cs, ix["d_m"], ix["d_p"], ix["in_a"], geometry.dfits,
+        geometry.operator_px, geometry.stripe_px, geometry.max_width_px, left, right, st,
+    )  # fmt: skip
+    if C < 0:
+        raise RuntimeError("mark search: the bands do not fit the scan geometry's tables")
+    if C == 0:
+        return _empty_candidates(R)
+    left, right, st = left[:, :C].copy(), right[:, :C].copy(), st[:, :C].copy()
+    return Candidates((left + right) / 2.0, left, right, st, st > 0)
+
+
+def stripe_responses(
+    bands: NDArray[np.float32], geometry: ScanGeometry, config: MarkConfig
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """`find_candidates`' first half: the stripe response (R, W + 1), the detection threshold
+    per row (R,) and the rows' flat cumulative sums (R * (W + 1),) the edge operator reads."""
     R, W = bands.shape
     cs2 = np.zeros((R, W + 1), dtype=np.float64)
     np.cumsum(bands, axis=1, out=cs2[:, 1:])
@@ -462,93 +486,12 @@ def find_candidates(
     sigma = 1.4826 * np.sort(np.abs(cl - cl[:, mid : mid + 1]), axis=1)[:, mid]
     level = np.sort(bands[:, ::4], axis=1)[:, bands[:, ::4].shape[1] // 2]
     thr = np.maximum(np.maximum(config.threshold_sigma * sigma, config.min_contrast_rel * level), 3.0)
-    low = (thr * low_ratio)[:, None]
-    sc = stripe[:, 1:-1]
-    peak = (sc > low) & (sc >= stripe[:, :-2]) & (sc > stripe[:, 2:])
-    rows, px = np.nonzero(peak)
-    if len(rows) == 0:
-        return _empty_candidates(R)
-    px = px + 1
-    sv = stripe[rows, px]
-    # non-maximum suppression: a slanted mark is wider than the box and may peak twice
-    if len(rows) > 1:
-        wmax = geometry.max_width_px[rows]
-        order = np.lexsort((-sv, rows))
-        rows, px, sv, wmax = rows[order], px[order], sv[order], wmax[order]
-        same = (rows[:, None] == rows[None, :]) & (np.abs(px[:, None] - px[None, :]) < wmax[:, None] * 0.75)
-        keep = ~np.tril(same, k=-1).any(axis=1)  # earlier in the order = stronger within the row
-        rows, px, sv = rows[keep], px[keep], sv[keep]
-    s_m, s_p = stripe[rows, px - 1], stripe[rows, px + 1]
-    den = s_m - 2.0 * sv + s_p
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dp = np.where(np.abs(den) > 1e-9, 0.5 * (s_m - s_p) / den, 0.0)
-    centre0 = px + np.clip(dp, -0.5, 0.5) + geometry.stripe_px[rows] / 2.0
-    # edges from the box derivative, searched on both sides of the stripe
-    k = geometry.operator_px[:, None]
-    d = np.where(geometry.dfits, (cs[ix["d_p"]] - 2.0 * cs[ix["in_a"]] + cs[ix["d_m"]]) / k, 0.0)
-    reach = np.ceil(geometry.max_width_px[rows] / 2.0 + 1.0).astype(np.int64)
-    L = int(reach.max())
-    offs = np.arange(L + 1)[None, :]
-    c_int = np.rint(centre0).astype(np.int64)[:, None]
-    inreach = offs <= reach[:, None]
-    li = np.clip(c_int - offs, 1, W - 1)
-    ri = np.clip(c_int + offs, 1, W - 1)
-    dflat = d.ravel()
-    rbase = (rows * (W + 1))[:, None]
-    dl_ = np.where(inreach, dflat[rbase + li], -np.inf)
-    dr_ = np.where(inreach, -dflat[rbase + ri], -np.inf)
-    n = np.arange(len(rows))
-    e1i = li[n, np.argmax(dl_, axis=1)]
-    e2i = ri[n, np.argmax(dr_, axis=1)]
-    e1 = e1i + _parabola(dflat, rows * (W + 1), e1i, W)
-    e2 = e2i + _parabola(dflat, rows * (W + 1), e2i, W)
-    m1 = dflat[rows * (W + 1) + e1i]
-    m2 = -dflat[rows * (W + 1) + e2i]
-    half = geometry.stripe_px[rows] / 2.0
-    good = (m1 >= 0.3 * sv) & (m2 >= 0.3 * sv) & (e2 > e1)
-    x1 = np.where(good, e1, centre0 - half)
-    x2 = np.where(good, e2, centre0 + half)
-    # a mark cut by the image border has no measurable outer edge: not a candidate
-    kr = geometry.operator_px[rows]
-    ok = (x1 >= kr + 1) & (x2 <= W - kr - 1) & (x2 - x1 <= geometry.max_width_px[rows] + 1.0)
-    if not np.any(ok):
-        return _empty_candidates(R)
-    rows, x1, x2, sv = rows[ok], x1[ok], x2[ok], sv[ok]
-    return _pack(rows, x1, x2, sv / thr[rows], R, config.max_candidates_per_row)
-
-
-def _parabola(d: FloatArray, base: IntArray, i: IntArray, W: int) -> FloatArray:
-    """Sub-pixel offset of the extremum of flat d at row base + i from a parabola through 3 samples."""
-    a, b, c = d[base + np.maximum(i - 1, 0)], d[base + i], d[base + np.minimum(i + 1, W)]
-    den = a - 2.0 * b + c
-    with np.errstate(divide="ignore", invalid="ignore"):
-        off = np.where(np.abs(den) > 1e-9, 0.5 * (a - c) / den, 0.0)
-    return np.clip(off, -0.5, 0.5)
+    return stripe, thr, cs
 
 
 def _empty_candidates(R: int) -> Candidates:
     z = np.zeros((R, 1))
     return Candidates(z.copy(), z.copy(), z.copy(), z.copy(), np.zeros((R, 1), dtype=bool))
-
-
-def _pack(rows: IntArray, x1: FloatArray, x2: FloatArray, strength: FloatArray, R: int, cap: int) -> Candidates:
-    """Padded (R, C) layout, the ``cap`` strongest per row kept, left to right within a row."""
-    order = np.lexsort((-strength, rows))
-    rows, x1, x2, strength = rows[order], x1[order], x2[order], strength[order]
-    starts = np.searchsorted(rows, np.arange(R))
-    rank = np.arange(len(rows)) - starts[rows]
-    keep = rank < cap
-    rows, x1, x2, strength, rank = rows[keep], x1[keep], x2[keep], strength[keep], rank[keep]
-    C = int(rank.max()) + 1 if len(rank) else 1
-    shape = (R, C)
-    left = np.full(shape, np.nan)
-    right = np.full(shape, np.nan)
-    st = np.zeros(shape)
-    left[rows, rank] = x1
-    right[rows, rank] = x2
-    st[rows, rank] = strength
-    present = st > 0
-    return Candidates((left + right) / 2.0, left, right, st, present)
 
 
 # -------------------------------------------------------------------------------------------
