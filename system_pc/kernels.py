@@ -1240,3 +1240,149 @@ def stripe_candidates(
                 rank += 1
         used = max(used, min(rank, cap))
     return used
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _mark_gap(
+    params: np.ndarray, sin_psi: float, cos_psi: float, basis: np.ndarray, x: float, y: float, o: float
+) -> float:  # pragma: no cover - compiled
+    """|f| of ground point (x, y) from the mark at offset o: `lane_model.mark_distance` for one
+    hypothesis (its effective curvature summed over the knots in order, as numpy sums them)."""
+    k = basis[0] * params[2]
+    for j in range(1, basis.shape[0]):
+        k += basis[j] * params[2 + j]
+    d = params[0]
+    lat = x * sin_psi + y * cos_psi
+    return abs(k * (x * x + y * y) / 2.0 - (1.0 - k * d) * lat - d + k * d * d / 2.0 + o - k * o * o / 2.0)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _nearest_mark(
+    params: np.ndarray, sin_psi: float, cos_psi: float, basis: np.ndarray, x: float, y: float, offsets: np.ndarray
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    """The mark nearest to (x, y) and |f| from it, as ``np.argmin`` picks: the first smallest,
+    or the first NaN where there is one."""
+    best = _mark_gap(params, sin_psi, cos_psi, basis, x, y, offsets[0])
+    label = 0
+    if best != best:
+        return 0, best
+    for m in range(1, offsets.shape[0]):
+        v = _mark_gap(params, sin_psi, cos_psi, basis, x, y, offsets[m])
+        if v != v:
+            return m, v
+        if v < best:
+            best = v
+            label = m
+    return label, best
+
+
+@njit(
+    "boolean(float64[:, ::1], float64[:, ::1], float64[:, ::1], boolean[:, ::1], float64[:, ::1], float64[:, :, ::1],"
+    " float64[::1], float64[::1], float64[:, :, ::1], boolean[::1], float64,"
+    " int64[:, :, ::1], boolean[:, :, ::1], float64[:, :, ::1], int64[::1])",
+    cache=True,
+    nogil=True,
+)
+def score_cells(
+    params: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    present: np.ndarray,
+    strength: np.ndarray,
+    basis: np.ndarray,
+    offsets: np.ndarray,
+    gate: np.ndarray,
+    pred: np.ndarray,
+    solid: np.ndarray,
+    width_px: float,
+    label: np.ndarray,
+    inlier: np.ndarray,
+    support: np.ndarray,
+    missing: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """The evidence of H road hypotheses ``params`` (H, P) in the candidates (`MarkDetector._score`).
+
+    Every candidate cell (r, c) (ground point ``x``, ``y``; ``basis`` the curvature basis at
+    its distance, NaN points read as 0 there) takes the label of its nearest mark; it is an
+    inlier when ``present`` and within ``gate[r]`` of it. ``support[h, m, r]`` is the strongest
+    inlier's strength (capped at 3) of mark m on row r, ``missing[h]`` the number of (mark,
+    row) cells of a solid mark in view (``pred`` (H, M, R) within 2 px of the borders) without
+    support. The same arithmetic in the same order as the numpy form; False (nothing written
+    completely) when the shapes do not fit.
+    """
+    H, P = params.shape
+    R, C = x.shape
+    M = offsets.shape[0]
+    K = P - 2
+    if (
+        M == 0 or K < 1 or y.shape[0] != R or y.shape[1] != C or present.shape[0] != R or present.shape[1] != C
+        or strength.shape[0] != R or strength.shape[1] != C or basis.shape[0] != R or basis.shape[1] != C
+        or basis.shape[2] != K or gate.shape[0] != R or solid.shape[0] != M
+        or pred.shape[0] != H or pred.shape[1] != M or pred.shape[2] != R
+        or label.shape[0] != H or label.shape[1] != R or label.shape[2] != C
+        or inlier.shape[0] != H or inlier.shape[1] != R or inlier.shape[2] != C
+        or support.shape[0] != H or support.shape[1] != M or support.shape[2] != R or missing.shape[0] != H
+    ):  # fmt: skip
+        return False
+    support[:] = 0.0
+    for h in range(H):
+        sp = np.sin(params[h, 1])
+        cp = np.cos(params[h, 1])
+        for r in range(R):
+            for c in range(C):
+                m, dmin = _nearest_mark(params[h], sp, cp, basis[r, c], x[r, c], y[r, c], offsets)
+                label[h, r, c] = m
+                ok = present[r, c] and dmin <= gate[r]
+                inlier[h, r, c] = ok
+                if ok:
+                    s = min(strength[r, c], 3.0)
+                    if s > support[h, m, r]:
+                        support[h, m, r] = s
+        n = 0
+        for m in range(M):
+            if not solid[m]:
+                continue
+            for r in range(R):
+                u = pred[h, m, r]
+                if np.isfinite(u) and u >= 2.0 and u <= width_px - 2.0 and support[h, m, r] == 0:
+                    n += 1
+        missing[h] = n
+    return True
+
+
+@njit(
+    "boolean(float64[:, ::1], float64[::1], float64[::1], boolean[::1], float64[:, ::1], float64[::1], float64[::1],"
+    " int64[:, ::1], boolean[:, ::1])",
+    cache=True,
+    nogil=True,
+)
+def label_points(
+    params: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    present: np.ndarray,
+    basis: np.ndarray,
+    offsets: np.ndarray,
+    gate: np.ndarray,
+    label: np.ndarray,
+    active: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """The labelling step of `MarkDetector._refine`: for every hypothesis h and point n, its
+    nearest mark, and whether it takes part in the next fit (``present`` and within ``gate[n]``).
+    The same arithmetic as the numpy form; False when the shapes do not fit."""
+    H, P = params.shape
+    N = x.shape[0]
+    if (
+        offsets.shape[0] == 0 or P < 3 or y.shape[0] != N or present.shape[0] != N or basis.shape[0] != N
+        or basis.shape[1] != P - 2 or gate.shape[0] != N or label.shape[0] != H or label.shape[1] != N
+        or active.shape[0] != H or active.shape[1] != N
+    ):  # fmt: skip
+        return False
+    for h in range(H):
+        sp = np.sin(params[h, 1])
+        cp = np.cos(params[h, 1])
+        for n in range(N):
+            m, dmin = _nearest_mark(params[h], sp, cp, basis[n], x[n], y[n], offsets)
+            label[h, n] = m
+            active[h, n] = present[n] and dmin <= gate[n]
+    return True

@@ -59,7 +59,6 @@ from system_pc.lane_model import (
     fit_gated,
     fit_lane,
     hough_hypotheses,
-    mark_distance,
     predict_columns,
 )
 
@@ -717,6 +716,20 @@ class MarkStatistics:
 
 
 @dataclass(frozen=True)
+class _Points:
+    """The candidates as the full search's labelling, scoring and fits read them (flat, NaN read
+    as 0), formed once a search: ground x, y [m], the curvature basis at x (N, K), presence,
+    the lateral sigma [m] and twice the gate [m] of every point's row."""
+
+    x: FloatArray
+    y: FloatArray
+    basis: FloatArray
+    present: BoolArray
+    sigma_m: FloatArray
+    gate2_m: FloatArray
+
+
+@dataclass(frozen=True)
 class MarkObservation:
     """What the mark search found in one frame.
 
@@ -814,6 +827,7 @@ class MarkDetector:
         self._windows_key: object = None
         self._windows_cache: tuple[FloatArray, FloatArray, FloatArray | None] = (self._gate_lo, self._gate_hi, None)
         self._solid_k = np.ascontiguousarray(self._solid, dtype=bool)
+        self._offsets_k = np.ascontiguousarray(self._offsets, dtype=np.float64)
         self._g0x, self._g0y = g.g0[:, 0].copy(), g.g0[:, 1].copy()
         self._g1x, self._g1y = g.g1[:, 0].copy(), g.g1[:, 1].copy()
         self._gc = np.ascontiguousarray(g.gc, dtype=np.float64)
@@ -881,8 +895,16 @@ class MarkDetector:
     def _in_view(self, pred: FloatArray, margin: float = 2.0) -> BoolArray:
         return np.isfinite(pred) & (pred >= margin) & (pred <= self.geometry.width_px - margin)
 
+    def _points(self, cand: Candidates, x: FloatArray, y: FloatArray) -> _Points:
+        xs = np.nan_to_num(x.reshape(-1))
+        return _Points(
+            xs, np.nan_to_num(y.reshape(-1)), self.profile.basis(xs), _kernel_array(cand.present.reshape(-1), bool),
+            np.broadcast_to(self._sigma_m[:, None], x.shape).reshape(-1),
+            _kernel_array(2.0 * np.broadcast_to(self._gate_m[:, None], x.shape).reshape(-1)),
+        )  # fmt: skip
+
     def _score(
-        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray
+        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray, pts: _Points | None = None
     ) -> tuple[FloatArray, FloatArray, IntArray, BoolArray, FloatArray]:
         """Score hypotheses (H, 3) against the candidates: (score, support, label, inlier, pred).
 
@@ -892,47 +914,37 @@ class MarkDetector:
         """
         g = self.geometry
         H = len(params)
-        basis = self.profile.basis(np.nan_to_num(x))
-        dist = np.abs(
-            mark_distance(
-                params[:, None, None, None, :], x[None, None], y[None, None], self._offsets[None, :, None, None],
-                self.profile, basis[None, None],
-            )
-        )  # (H, M, R, C)
-        label = np.argmin(dist, axis=1)  # (H, R, C)
-        dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
-        gate = np.broadcast_to(self._gate_m[:, None], x.shape)
-        inlier = cand.present[None] & (dmin <= gate[None])
-        s = np.where(inlier, np.minimum(cand.strength[None], 3.0), 0.0)
-        support = np.zeros((H, N_MARKS, g.n_rows))
-        hh, rr, cc = np.nonzero(inlier)
-        np.maximum.at(support, (hh, label[hh, rr, cc], rr), s[hh, rr, cc])
+        R, C = x.shape
+        pts = self._points(cand, x, y) if pts is None else pts
+        basis = pts.basis.reshape(R, C, -1)
         pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)  # (H, M, R)
-        view = self._in_view(pred)
-        missing = view & (support == 0) & self._solid[None, :, None]
-        score = support.sum(axis=(1, 2)) - 1.0 * missing.sum(axis=(1, 2))
+        label = np.empty((H, R, C), dtype=np.int64)
+        inlier = np.empty((H, R, C), dtype=bool)
+        support = np.empty((H, N_MARKS, R))
+        missing = np.empty(H, dtype=np.int64)
+        k = _kernel_array
+        if not kernels.score_cells(
+            k(params), k(x), k(y), k(cand.present, bool), k(cand.strength), basis, self._offsets_k, self._gate_m,
+            k(pred), self._solid_k, float(g.width_px), label, inlier, support, missing,
+        ):  # fmt: skip
+            raise RuntimeError("mark search: the hypotheses or candidates do not fit the scan geometry")
+        score = support.sum(axis=(1, 2)) - 1.0 * missing
         return score, support, label, inlier, pred
 
     def _refine(
-        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray, rounds: int = 2
+        self, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray, rounds: int = 2, pts: _Points | None = None
     ) -> FloatArray:
         """Alternate labelling (nearest mark within the gate) and robust fitting, batched (H, 3)."""
-        sig = np.broadcast_to(self._sigma_m[:, None], x.shape).reshape(-1)
-        xf, yf = x.reshape(-1), y.reshape(-1)
-        xs, ys = np.nan_to_num(xf), np.nan_to_num(yf)
-        present = cand.present.reshape(-1)
-        gate2 = 2.0 * np.broadcast_to(self._gate_m[:, None], x.shape).reshape(-1)
-        basis = self.profile.basis(xs)
+        p = self._points(cand, x, y) if pts is None else pts
         for _ in range(rounds):
-            dist = np.abs(
-                mark_distance(params[:, None, None, :], xs[None, None], ys[None, None], self._offsets[None, :, None], self.profile, basis[None, None])
-            )
-            label = np.argmin(dist, axis=1)  # (H, N)
-            dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
-            act = present[None] & (dmin <= gate2[None])
+            params = _kernel_array(params)
+            label = np.empty((len(params), len(p.x)), dtype=np.int64)
+            act = np.empty(label.shape, dtype=bool)
+            if not kernels.label_points(params, p.x, p.y, p.present, p.basis, self._offsets_k, p.gate2_m, label, act):
+                raise RuntimeError("mark search: the hypotheses or candidates do not fit the scan geometry")
             params, _, _ = fit_lane(
-                xs[None], ys[None], self._offsets[label], sig[None], params, self._cold_prior,
-                profile=self.profile, iterations=3, active=act, basis=basis[None],
+                p.x[None], p.y[None], self._offsets[label], p.sigma_m[None], params, self._cold_prior,
+                profile=self.profile, iterations=3, active=act, basis=p.basis[None],
             )
         return params
 
@@ -1014,10 +1026,11 @@ class MarkDetector:
         shift = np.zeros((3, self.profile.n_params))
         shift[:, 0] = [0.0, -self.lane.spacing_m, self.lane.spacing_m]
         hyps = (hyp[:, None, :] + shift[None]).reshape(-1, self.profile.n_params)
-        score, support, _, _, pred = self._score(hyps, cand, x, y)
+        pts = self._points(cand, x, y)
+        score, support, _, _, pred = self._score(hyps, cand, x, y, pts)
         ratio = self.statistics.prior_probability(pred) * self.statistics.bins
         score = score + 0.5 * np.sum(np.where(support > 0, np.log(np.maximum(ratio, 1e-3)), 0.0), axis=(1, 2))
-        best = self._refine(hyps[int(np.argmax(score))][None], cand, x, y, rounds=1)[0]
+        best = self._refine(hyps[int(np.argmax(score))][None], cand, x, y, rounds=1, pts=pts)[0]
         g = self.geometry
         pred1 = predict_columns(best, self._offsets, g.g0, g.g1, self.profile, g.gc)
         return best, pred1
@@ -1205,10 +1218,11 @@ class MarkDetector:
         if len(hyps) == 0:
             return None
         # refine every hypothesis once, keep the three best, refine those again
-        hyps = self._refine(hyps, cand, x, y, rounds=1)
-        score = self._score(hyps, cand, x, y)[0]
-        hyps = self._refine(hyps[np.argsort(-score)[:3]], cand, x, y, rounds=1)
-        score, support, label, inlier, pred = self._score(hyps, cand, x, y)
+        pts = self._points(cand, x, y)  # formed once for the four passes below
+        hyps = self._refine(hyps, cand, x, y, rounds=1, pts=pts)
+        score = self._score(hyps, cand, x, y, pts)[0]
+        hyps = self._refine(hyps[np.argsort(-score)[:3]], cand, x, y, rounds=1, pts=pts)
+        score, support, label, inlier, pred = self._score(hyps, cand, x, y, pts)
         if self.config.use_statistics and self.statistics.n_samples > 0:
             # the prior of mark positions breaks ties between labellings of the same lines
             pp = self.statistics.prior_probability(pred)  # (H, M, R)

@@ -1,4 +1,7 @@
-"""The full search's candidate pass (`kernels.stripe_candidates`) against its numpy form.
+"""The full search's compiled passes against the numpy forms they replaced.
+
+`kernels.stripe_candidates` (candidates), `score_cells` (`MarkDetector._score`) and
+`label_points` (`MarkDetector._refine`'s labelling).
 
 `marks.find_candidates` hands the rows' stripe responses to one compiled pass for the peaks,
 their suppression, the centres, the edges and the padded layout. The numpy form it replaced,
@@ -24,6 +27,7 @@ from simulator_pc.simulation import SimConfig, Simulation
 from simulator_pc.vehicle import vehicle_preset
 from system_pc import kernels
 from system_pc.camera_model import CameraModel
+from system_pc.lane_model import fit_lane, mark_distance, predict_columns
 from system_pc.marks import (
     Candidates,
     MarkConfig,
@@ -36,6 +40,7 @@ from system_pc.marks import (
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
 
 
 def _find_candidates_numpy(
@@ -259,3 +264,103 @@ def test_the_candidate_pass_on_its_boundaries(detector: MarkDetector) -> None:
     assert np.count_nonzero(ref.present[near]) == 3 and np.count_nonzero(ref.present[row]) == 1
     # the edges were taken (the mark is 7 px wide, not the expected stripe width about its centre)
     assert ref.right_px[row, 0] - ref.left_px[row, 0] == pytest.approx(7.0, abs=0.5)
+
+
+# --------------------------------------------------------------------------- scoring, refinement
+
+def _score_numpy(
+    self: MarkDetector, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray
+) -> tuple[FloatArray, FloatArray, IntArray, BoolArray, FloatArray]:
+    """`MarkDetector._score` as it was in numpy."""
+    g = self.geometry
+    H = len(params)
+    basis = self.profile.basis(np.nan_to_num(x))
+    dist = np.abs(
+        mark_distance(
+            params[:, None, None, None, :], x[None, None], y[None, None], self._offsets[None, :, None, None],
+            self.profile, basis[None, None],
+        )
+    )  # (H, M, R, C)
+    label = np.argmin(dist, axis=1)  # (H, R, C)
+    dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
+    gate = np.broadcast_to(self._gate_m[:, None], x.shape)
+    inlier = cand.present[None] & (dmin <= gate[None])
+    s = np.where(inlier, np.minimum(cand.strength[None], 3.0), 0.0)
+    support = np.zeros((H, len(self._offsets), g.n_rows))
+    hh, rr, cc = np.nonzero(inlier)
+    np.maximum.at(support, (hh, label[hh, rr, cc], rr), s[hh, rr, cc])
+    pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)  # (H, M, R)
+    view = self._in_view(pred)
+    missing = view & (support == 0) & self._solid[None, :, None]
+    score = support.sum(axis=(1, 2)) - 1.0 * missing.sum(axis=(1, 2))
+    return score, support, label, inlier, pred
+
+def _refine_numpy(
+    self: MarkDetector, params: FloatArray, cand: Candidates, x: FloatArray, y: FloatArray, rounds: int = 2
+) -> FloatArray:
+    """`MarkDetector._refine` as it was in numpy (the fits were compiled already)."""
+    sig = np.broadcast_to(self._sigma_m[:, None], x.shape).reshape(-1)
+    xf, yf = x.reshape(-1), y.reshape(-1)
+    xs, ys = np.nan_to_num(xf), np.nan_to_num(yf)
+    present = cand.present.reshape(-1)
+    gate2 = 2.0 * np.broadcast_to(self._gate_m[:, None], x.shape).reshape(-1)
+    basis = self.profile.basis(xs)
+    for _ in range(rounds):
+        dist = np.abs(
+            mark_distance(params[:, None, None, :], xs[None, None], ys[None, None], self._offsets[None, :, None], self.profile, basis[None, None])
+        )
+        label = np.argmin(dist, axis=1)  # (H, N)
+        dmin = np.take_along_axis(dist, label[:, None], axis=1)[:, 0]
+        act = present[None] & (dmin <= gate2[None])
+        params, _, _ = fit_lane(
+            xs[None], ys[None], self._offsets[label], sig[None], params, self._cold_prior,
+            profile=self.profile, iterations=3, active=act, basis=basis[None],
+        )
+    return params
+
+
+def hypotheses(rng: np.random.Generator, n: int, n_params: int) -> FloatArray:
+    h = np.zeros((n, n_params))
+    h[:, 0] = rng.uniform(-4.0, 4.0, n)
+    h[:, 1] = rng.uniform(-0.3, 0.3, n)
+    h[:, 2:] = rng.uniform(-0.04, 0.04, (n, 1)) + rng.uniform(-0.005, 0.005, (n, n_params - 2))
+    return h
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 10), st.integers(0, 12), st.floats(0.0, 20.0), st.integers(1, 3))
+@example(1, 4, 0, 0.0, 1)  # no candidate at all: every cell NaN, every label the first mark
+def test_scores_and_refinements_equal_the_numpy_forms(
+    detector: MarkDetector, seed: int, n_hyp: int, n_marks: int, noise: float, rounds: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    g, cfg = detector.geometry, detector.config
+    cand = find_candidates(synthetic_bands(g, seed, n_marks, noise, False), g, cfg)
+    x, y = detector._ground(cand)
+    params = hypotheses(rng, n_hyp, detector.profile.n_params)
+    for got, ref in zip(detector._score(params, cand, x, y), _score_numpy(detector, params, cand, x, y), strict=True):
+        assert got.shape == ref.shape and got.dtype == ref.dtype
+        np.testing.assert_array_equal(got, ref)
+    np.testing.assert_array_equal(detector._refine(params, cand, x, y, rounds), _refine_numpy(detector, params, cand, x, y, rounds))
+
+
+def test_the_scoring_passes_refuse_arrays_that_do_not_fit(detector: MarkDetector) -> None:
+    H, R, C, M, K = 2, 4, 3, 3, 5
+    params, x = np.zeros((H, K + 2)), np.zeros((R, C))
+    present, basis, offsets = np.ones((R, C), dtype=bool), np.zeros((R, C, K)), np.array([-1.75, 0.0, 1.75])
+    label, inlier, support, missing = np.empty((H, R, C), np.int64), np.empty((H, R, C), bool), np.empty((H, M, R)), np.empty(H, np.int64)
+
+    def score(pred: np.ndarray | None = None, basis: np.ndarray = basis, solid: np.ndarray | None = None) -> bool:
+        pred = np.zeros((H, M, R)) if pred is None else pred
+        solid = np.ones(M, bool) if solid is None else solid
+        return bool(kernels.score_cells(params, x, x, present, x, basis, offsets, np.ones(R), pred, solid, 320.0, label, inlier, support, missing))
+
+    assert score()
+    assert not score(pred=np.zeros((H, M, R - 1)))
+    assert not score(basis=np.zeros((R, C, K - 1)))
+    assert not score(solid=np.ones(M - 1, bool))
+    n = R * C
+    flat, lab, act = np.zeros(n), np.empty((H, n), np.int64), np.empty((H, n), bool)
+    assert kernels.label_points(params, flat, flat, np.ones(n, bool), np.zeros((n, K)), offsets, np.ones(n), lab, act)
+    assert not kernels.label_points(params, flat, flat[:-1], np.ones(n, bool), np.zeros((n, K)), offsets, np.ones(n), lab, act)
+    assert not kernels.label_points(params, flat, flat, np.ones(n, bool), np.zeros((n, K)), offsets[:0], np.ones(n), lab, act)
