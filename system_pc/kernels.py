@@ -454,17 +454,31 @@ def hough_votes(  # pragma: no cover - compiled
     where there is none or it falls outside the D cells from -``offset_max_m``.
     """
     K, P, D = acc.shape
+    N = x.shape[0]
+    # the terms that do not depend on the mark, formed once per (kappa, psi) or kappa: the same
+    # operations on the same values as inside the vote, so the votes are what they were
+    r2 = np.empty(N)
+    for n in range(N):
+        r2[n] = x[n] * x[n] + y[n] * y[n]
+    half_kr2 = np.empty(N)
+    lat_n = np.empty(N)
+    b_n = np.empty(N)
     for ki in range(K):
         kappa = kappas[ki]
         a = kappa / 2.0
+        for n in range(N):
+            half_kr2[n] = kappa * r2[n] / 2.0
         for pi in range(P):
             sp, cp = np.sin(psis[pi]), np.cos(psis[pi])
+            for n in range(N):
+                lat_n[n] = x[n] * sp + y[n] * cp
+                b_n[n] = kappa * lat_n[n] - 1.0
             for m in range(offsets.shape[0]):
                 o = offsets[m]
-                for n in range(x.shape[0]):
-                    lat = x[n] * sp + y[n] * cp
-                    b = kappa * lat - 1.0
-                    c = kappa * (x[n] * x[n] + y[n] * y[n]) / 2.0 - lat + o - kappa * o * o / 2.0
+                half_ko2 = kappa * o * o / 2.0
+                for n in range(N):
+                    b = b_n[n]
+                    c = half_kr2[n] - lat_n[n] + o - half_ko2
                     disc = b * b - 4.0 * a * c
                     if not disc >= 0.0:
                         continue
@@ -1385,4 +1399,25 @@ def label_points(
             m, dmin = _nearest_mark(params[h], sp, cp, basis[n], x[n], y[n], offsets)
             label[h, n] = m
             active[h, n] = present[n] and dmin <= gate[n]
+    return True
+
+
+@njit("boolean(float64[:, :, ::1], float64[:, :, ::1])", cache=True, nogil=True)
+def smooth_offsets(acc: np.ndarray, out: np.ndarray) -> bool:  # pragma: no cover - compiled
+    """The Hough accumulator (K, P, D) smoothed by [1/2 1 1/2] along the offset cells:
+    ``out[d] = (acc[d] + 0.5 acc[d - 1]) + 0.5 acc[d + 1]`` (a missing neighbour adds nothing),
+    the sums in the order `lane_model.hough_hypotheses`' two slice additions made them. False
+    when the shapes differ."""
+    K, P, D = acc.shape
+    if out.shape[0] != K or out.shape[1] != P or out.shape[2] != D:
+        return False
+    for k in range(K):
+        for p in range(P):
+            for d in range(D):
+                v = acc[k, p, d]
+                if d >= 1:
+                    v = v + 0.5 * acc[k, p, d - 1]
+                if d + 1 < D:
+                    v = v + 0.5 * acc[k, p, d + 1]
+                out[k, p, d] = v
     return True

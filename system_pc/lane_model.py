@@ -26,6 +26,7 @@ in closed form, and `hough_hypotheses` finds (d, psi, kappa) from scratch when n
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -356,12 +357,14 @@ class HoughGrid:
     offset_max_m: float = 5.0
     offset_cell_m: float = 0.1
 
-    @property
+    @functools.cached_property
     def headings(self) -> FloatArray:
+        """The heading cells [rad] (formed once per grid; read, never written)."""
         return np.linspace(-self.heading_max_rad, self.heading_max_rad, self.heading_cells)
 
-    @property
+    @functools.cached_property
     def curvatures(self) -> FloatArray:
+        """The curvature cells [1/m] (formed once per grid; read, never written)."""
         return np.linspace(-self.curvature_max_1pm, self.curvature_max_1pm, self.curvature_cells)
 
     @property
@@ -398,11 +401,9 @@ def hough_hypotheses(
     kernels.hough_votes(
         f64(x), f64(y), f64(near), f64(offsets), f64(psis), f64(ks), float(grid.offset_max_m), float(grid.offset_cell_m), acc
     )
-    sm = acc.copy()
-    sm[:, :, 1:] += 0.5 * acc[:, :, :-1]
-    sm[:, :, :-1] += 0.5 * acc[:, :, 1:]
+    work = np.empty_like(acc)
+    kernels.smooth_offsets(acc, work)  # [1/2 1 1/2] along d
     out = []
-    work = sm.copy()
     for _ in range(n_peaks):
         i = int(np.argmax(work))
         if work.flat[i] <= 0:

@@ -364,3 +364,17 @@ def test_the_scoring_passes_refuse_arrays_that_do_not_fit(detector: MarkDetector
     assert kernels.label_points(params, flat, flat, np.ones(n, bool), np.zeros((n, K)), offsets, np.ones(n), lab, act)
     assert not kernels.label_points(params, flat, flat[:-1], np.ones(n, bool), np.zeros((n, K)), offsets, np.ones(n), lab, act)
     assert not kernels.label_points(params, flat, flat, np.ones(n, bool), np.zeros((n, K)), offsets[:0], np.ones(n), lab, act)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 4), st.integers(1, 5), st.integers(1, 30))
+def test_hough_smoothing_equals_the_slice_additions(seed: int, K: int, P: int, D: int) -> None:
+    rng = np.random.default_rng(seed)
+    acc = rng.exponential(1.0, (K, P, D)) * (rng.random((K, P, D)) < 0.5)
+    sm = acc.copy()  # as `hough_hypotheses` smoothed in numpy
+    sm[:, :, 1:] += 0.5 * acc[:, :, :-1]
+    sm[:, :, :-1] += 0.5 * acc[:, :, 1:]
+    out = np.full_like(acc, np.nan)
+    assert kernels.smooth_offsets(acc, out)
+    np.testing.assert_array_equal(out, sm)
+    assert not kernels.smooth_offsets(acc, np.empty((K, P, D + 1)))
