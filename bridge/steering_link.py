@@ -69,7 +69,7 @@ class _Endpoint:
         try:
             return cls(bus, *args, owns_bus=True, **kwargs)  # type: ignore[arg-type]
         except BaseException:
-            bus.shutdown()
+            shutdown_bus(bus)
             raise
 
     @property

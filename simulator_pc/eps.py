@@ -211,10 +211,11 @@ class Eps:
         return True
 
     def reset(self, *, keep_watchdog: bool = False) -> None:
-        """Episode reset: wheels straight, watchdog disarmed, counter and sequence forgotten.
+        """Episode reset: wheels straight, counter and sequence forgotten, watchdog disarmed
+        (unless ``keep_watchdog``).
 
-        The simulator calls it when it resets the vehicle (and when it restarts its frame
-        numbering); the statistics are kept. ``keep_watchdog=True`` keeps the watchdog as it
+        The statistics are kept. The simulator resets with ``keep_watchdog=True`` when it resets
+        the vehicle for a new episode. ``keep_watchdog=True`` keeps the watchdog as it
         is (armed, the time of the last valid command, tripped or not): a vehicle reset is no
         sign of life from the System-PC, so one that died just before the reset is still
         reported, and one that is silent stays faulted until it sends again.
@@ -245,7 +246,8 @@ class Eps:
 
     @property
     def armed(self) -> bool:
-        """Whether a valid command arrived since construction or the last reset."""
+        """Whether a valid command arrived since construction or the last reset that did not
+        keep the watchdog."""
         return self._last_valid is not None
 
     @property

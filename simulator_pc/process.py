@@ -1,9 +1,11 @@
 """``simulator-pc run``: the Simulator-PC process on the links.
 
-Every frame: render the camera picture, pass it through the analog link model, JPEG-encode it
-with its header and publish it on the zenoh video channel; publish the ground-truth telemetry;
-send VEHICLE_STATE on CAN; then apply the steering that came back over CAN through the EPS
-(checks, clamp, rate limit, watchdog) and step the vehicle.
+Every frame: send its VEHICLE_STATE on CAN (known before the picture is rendered, so it
+reaches the System-PC before the frame); render the camera picture, pass it through the analog
+link model, JPEG-encode it with its header and publish it on the zenoh video channel; publish
+the ground-truth telemetry; then apply the steering that came back over CAN through the EPS
+(checks, clamp, rate limit, watchdog) and step the vehicle. One CAN connection carries both
+directions (`bridge.can_bus.opened_bus`).
 
 Modes (the wire contracts they rely on are in `bridge/frame.py`, the video header, and
 `bridge/can_codec.py` with `bridge/rlsteer.dbc`, the CAN messages):
@@ -278,86 +280,89 @@ class SimulatorPc:
                 can_thread.start()
             next_tick = time.monotonic()
             last_status = time.monotonic()
-            while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
-                seq = self.frames
-                tel = self.sim.telemetry()
-                # VEHICLE_STATE for frame N goes out before frame N is even rendered (the state
-                # is already known): it crosses the hub while the picture is rendered, noised
-                # and encoded, so it is at the System-PC before the frame, which must know
-                # whether N starts a new episode when N arrives
-                ts = time.perf_counter()
-                with self._eps_lock:
-                    eps_fault = self.eps.faulted
-                state_tx.send(
-                    VehicleState(
-                        speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
-                        episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=eps_fault,
+            try:
+                while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
+                    seq = self.frames
+                    tel = self.sim.telemetry()
+                    # VEHICLE_STATE for frame N goes out before frame N is even rendered (the state
+                    # is already known): it crosses the hub while the picture is rendered, noised
+                    # and encoded, so it is at the System-PC before the frame, which must know
+                    # whether N starts a new episode when N arrives
+                    ts = time.perf_counter()
+                    with self._eps_lock:
+                        eps_fault = self.eps.faulted
+                    state_tx.send(
+                        VehicleState(
+                            speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
+                            episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=eps_fault,
+                        )
                     )
-                )
-                self._episode_reset_flag = False
-                t0 = time.perf_counter()
-                image = self.sim.render()
-                t1 = time.perf_counter()
-                noisy, record = self.link.apply(image)
-                t2 = time.perf_counter()
-                jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
-                if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
-                    jpeg = self._corrupt(jpeg)
-                    self.corrupted += 1
-                t3 = time.perf_counter()
-                t_pub = time.monotonic()
-                video.publish(jpeg, header)
-                telemetry.publish({"seq": seq, **tel.as_dict()})
-                t4 = time.perf_counter()
-                if self.runlog is not None:
-                    self._log(seq, jpeg, tel)
-                t5 = time.perf_counter()
-                if self._lockstep:
-                    if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
-                        self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
-                        self._last_command_wall = time.monotonic()
+                    self._episode_reset_flag = False
+                    t0 = time.perf_counter()
+                    image = self.sim.render()
+                    t1 = time.perf_counter()
+                    noisy, record = self.link.apply(image)
+                    t2 = time.perf_counter()
+                    jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
+                    if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
+                        jpeg = self._corrupt(jpeg)
+                        self.corrupted += 1
+                    t3 = time.perf_counter()
+                    t_pub = time.monotonic()
+                    video.publish(jpeg, header)
+                    telemetry.publish({"seq": seq, **tel.as_dict()})
+                    t4 = time.perf_counter()
+                    if self.runlog is not None:
+                        self._log(seq, jpeg, tel)
+                    t5 = time.perf_counter()
+                    if self._lockstep:
+                        if receiver.wait_for_command(seq, cfg.lockstep_timeout_s):
+                            self.latency_ms.append((time.monotonic() - t_pub) * 1e3)
+                            self._last_command_wall = time.monotonic()
+                        else:
+                            self.lockstep_timeouts += 1
+                        self._watch_fault()
                     else:
-                        self.lockstep_timeouts += 1
-                    self._watch_fault()
-                else:
-                    # the CAN thread feeds the EPS and its watchdog; this loop only keeps the rate
+                        # the CAN thread feeds the EPS and its watchdog; this loop only keeps the rate
+                        with self._eps_lock:
+                            self._published = (seq, t_pub)
+                        next_tick += period
+                        remaining = next_tick - time.monotonic()
+                        if remaining > 0:
+                            self._stop_event.wait(remaining)
+                        if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
+                            next_tick = time.monotonic()
+                    t6 = time.perf_counter()
+                    lap_before = self.sim.lap
                     with self._eps_lock:
-                        self._published = (seq, t_pub)
-                    next_tick += period
-                    remaining = next_tick - time.monotonic()
-                    if remaining > 0:
-                        self._stop_event.wait(remaining)
-                    if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
-                        next_tick = time.monotonic()
-                t6 = time.perf_counter()
-                lap_before = self.sim.lap
-                with self._eps_lock:
-                    target = self.eps.target_steer_rad()
-                self.sim.step(target)
-                t7 = time.perf_counter()
-                st = self.stage_ms
-                st["state_send"].append((t0 - ts) * 1e3)
-                st["render"].append((t1 - t0) * 1e3)
-                st["noise"].append((t2 - t1) * 1e3)
-                st["encode"].append((t3 - t2) * 1e3)
-                st["publish"].append((t4 - t3) * 1e3)
-                st["log"].append((t5 - t4) * 1e3)
-                st["command_wait" if self._lockstep else "pace"].append((t6 - t5) * 1e3)
-                st["step"].append((t7 - t6) * 1e3)
-                self.frames += 1
-                self._abs_offset_sum += abs(self.sim.d_m)
-                self._abs_offset_n += 1
-                self.laps += self.sim.lap - lap_before
-                if self.sim.done:
-                    self._new_episode()
-                if time.monotonic() - last_status >= cfg.status_period_s:
-                    with self._eps_lock:
-                        faulted, stats = self.eps.faulted, self.eps.stats
-                    state_tx.send_status(NodeState.DEGRADED if faulted else NodeState.RUNNING, stats)
-                    last_status = time.monotonic()
-            self._stop_event.set()
-            if can_thread is not None:
-                can_thread.join(timeout=2.0)
+                        target = self.eps.target_steer_rad()
+                    self.sim.step(target)
+                    t7 = time.perf_counter()
+                    st = self.stage_ms
+                    st["state_send"].append((t0 - ts) * 1e3)
+                    st["render"].append((t1 - t0) * 1e3)
+                    st["noise"].append((t2 - t1) * 1e3)
+                    st["encode"].append((t3 - t2) * 1e3)
+                    st["publish"].append((t4 - t3) * 1e3)
+                    st["log"].append((t5 - t4) * 1e3)
+                    st["command_wait" if self._lockstep else "pace"].append((t6 - t5) * 1e3)
+                    st["step"].append((t7 - t6) * 1e3)
+                    self.frames += 1
+                    self._abs_offset_sum += abs(self.sim.d_m)
+                    self._abs_offset_n += 1
+                    self.laps += self.sim.lap - lap_before
+                    if self.sim.done:
+                        self._new_episode()
+                    if time.monotonic() - last_status >= cfg.status_period_s:
+                        with self._eps_lock:
+                            faulted, stats = self.eps.faulted, self.eps.stats
+                        state_tx.send_status(NodeState.DEGRADED if faulted else NodeState.RUNNING, stats)
+                        last_status = time.monotonic()
+            finally:
+                # the CAN thread stops before the bus it reads is shut down, however the loop ended
+                self._stop_event.set()
+                if can_thread is not None:
+                    can_thread.join(timeout=2.0)
             state_tx.send_status(NodeState.STOPPING, self.eps.stats)
         wall = time.monotonic() - t_start
         return self.summary(wall)

@@ -10,9 +10,11 @@ forms where one exists). `resolve_picks` also mends the numpy form's clash gate 
 The guided search's remaining per-frame array expressions (its window mask, the picks'
 strengths, the rows' detection thresholds, the confidence (the full search's too) and the
 observation's arrays) are kernels too, exactly equal to the numpy forms they replaced (`tests/system_pc/
-test_track_kernels.py`), and so is the second half of the full search's candidate pass
-(`stripe_candidates`: peaks, suppression, centres, edges, layout; `tests/system_pc/
-test_candidate_kernels.py`).
+test_track_kernels.py`). So are the full search's passes: the second half of its candidate
+pass (`stripe_candidates`: peaks, suppression, centres, edges, layout), its scoring
+(`score_cells`), its refinement's labelling (`label_points`) and its Hough smoothing
+(`smooth_offsets`), exactly equal to the numpy forms (`tests/system_pc/
+test_candidate_kernels.py`; the effective curvature is summed in numpy's order, `_knot_sum`).
 
 Compiled for their one signature when this module is imported (so never in the middle of a run,
 and an array of another type or layout is a TypeError, not a silent second compilation) and
@@ -1159,7 +1161,7 @@ def stripe_candidates(
     widest plausible one is no candidate. Row r's candidates go strongest first into columns
     0, 1, ... of ``left``, ``right`` and ``strength`` (peak / ``thr[r]``), as many as those
     have columns; unused cells are NaN, NaN, 0. The same arithmetic in the same order as the
-    numpy form (``tests/system_pc/test_track_kernels.py``), so the results are equal bit for
+    numpy form (``tests/system_pc/test_candidate_kernels.py``), so the results are equal bit for
     bit. Returns the columns used (0: no candidate at all), -1 when the arrays do not fit.
     """
     R = stripe.shape[0]
@@ -1257,14 +1259,49 @@ def stripe_candidates(
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _knot_sum(basis: np.ndarray, params: np.ndarray) -> float:  # pragma: no cover - compiled
+    """sum_j basis[j] params[2 + j], added in the order ``np.sum`` adds a contiguous axis of
+    up to 128 values: from 0, one by one below 8 values; from 8 on in 8 interleaved partial
+    sums, combined pairwise, then the rest one by one (numpy's pairwise summation)."""
+    K = basis.shape[0]
+    if K < 8:
+        acc = 0.0
+        for j in range(K):
+            acc += basis[j] * params[2 + j]
+        return acc
+    r0 = basis[0] * params[2]
+    r1 = basis[1] * params[3]
+    r2 = basis[2] * params[4]
+    r3 = basis[3] * params[5]
+    r4 = basis[4] * params[6]
+    r5 = basis[5] * params[7]
+    r6 = basis[6] * params[8]
+    r7 = basis[7] * params[9]
+    i = 8
+    while i < K - K % 8:
+        r0 += basis[i] * params[2 + i]
+        r1 += basis[i + 1] * params[3 + i]
+        r2 += basis[i + 2] * params[4 + i]
+        r3 += basis[i + 3] * params[5 + i]
+        r4 += basis[i + 4] * params[6 + i]
+        r5 += basis[i + 5] * params[7 + i]
+        r6 += basis[i + 6] * params[8 + i]
+        r7 += basis[i + 7] * params[9 + i]
+        i += 8
+    acc = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < K:
+        acc += basis[i] * params[2 + i]
+        i += 1
+    return 0.0 + acc
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _mark_gap(
     params: np.ndarray, sin_psi: float, cos_psi: float, basis: np.ndarray, x: float, y: float, o: float
 ) -> float:  # pragma: no cover - compiled
     """|f| of ground point (x, y) from the mark at offset o: `lane_model.mark_distance` for one
-    hypothesis (its effective curvature summed over the knots in order, as numpy sums them)."""
-    k = basis[0] * params[2]
-    for j in range(1, basis.shape[0]):
-        k += basis[j] * params[2 + j]
+    hypothesis (its effective curvature summed over the knots as numpy sums them)."""
+    k = _knot_sum(basis, params)
     d = params[0]
     lat = x * sin_psi + y * cos_psi
     return abs(k * (x * x + y * y) / 2.0 - (1.0 - k * d) * lat - d + k * d * d / 2.0 + o - k * o * o / 2.0)

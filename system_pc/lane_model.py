@@ -402,7 +402,8 @@ def hough_hypotheses(
         f64(x), f64(y), f64(near), f64(offsets), f64(psis), f64(ks), float(grid.offset_max_m), float(grid.offset_cell_m), acc
     )
     work = np.empty_like(acc)
-    kernels.smooth_offsets(acc, work)  # [1/2 1 1/2] along d
+    if not kernels.smooth_offsets(acc, work):  # [1/2 1 1/2] along d
+        raise RuntimeError("hough: the smoothed accumulator does not fit the votes")
     out = []
     for _ in range(n_peaks):
         i = int(np.argmax(work))

@@ -14,7 +14,7 @@ import json
 import sys
 import time
 
-from bridge.can_bus import CanBusConfig
+from bridge.can_bus import CanBusConfig, opened_bus
 from bridge.can_codec import NodeState, VehicleState, extend_seq
 from bridge.steering_link import (
     SteeringReceiver,
@@ -30,7 +30,7 @@ WINDOW = 64  # commands in flight before the system side waits for answers
 def run_simulator(config: CanBusConfig, count: int, deadline: float) -> dict[str, object]:
     eps = Eps(max_steer_rad=0.5, rate_limit_radps=10.0, watchdog_s=60.0)
     seqs: list[int] = []
-    with SteeringReceiver.open(config, eps) as rx, VehicleStateSender.open(config) as tx:
+    with opened_bus(config) as bus, SteeringReceiver(bus, eps) as rx, VehicleStateSender(bus) as tx:
         print("ready", flush=True)
         while len(seqs) < count and time.monotonic() < deadline:
             if rx.poll(0.2, max_frames=1) and eps.last_command is not None:
@@ -51,7 +51,7 @@ def run_simulator(config: CanBusConfig, count: int, deadline: float) -> dict[str
 def run_system(config: CanBusConfig, count: int, deadline: float) -> dict[str, object]:
     seqs: list[int] = []
     sent = 0
-    with SteeringSender.open(config) as tx, VehicleStateReceiver.open(config) as rx:
+    with opened_bus(config) as bus, SteeringSender(bus) as tx, VehicleStateReceiver(bus) as rx:
         print("ready", flush=True)
         tx.send_status(NodeState.RUNNING)
         while len(seqs) < count and time.monotonic() < deadline:

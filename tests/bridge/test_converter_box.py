@@ -28,7 +28,7 @@ from bridge.can_codec import (
     SteeringCommand,
     default_codec,
 )
-from bridge.converter_box import READY_PREFIX, Bridge, main
+from bridge.converter_box import HUB_CHANNEL, READY_PREFIX, Bridge, _TrafficLogger, main
 from bridge.errors import CanBusError
 from bridge.steering_link import SteeringReceiver, SteeringSender
 from simulator_pc.eps import Eps
@@ -417,3 +417,24 @@ def test_the_hub_never_listens_on_a_wildcard_and_remote_hosts_need_the_opt_in(
     assert main([*argv, "--port", "0", "--duration-s", "0.1"]) == 2
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_the_traffic_logger_takes_every_queued_frame_when_it_stops() -> None:
+    """It reads its queue in batches: whatever is still queued at stop is counted and written."""
+    logged: list[can.Message] = []
+
+    class Keep(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            logged.append(msg)
+
+    box_logger = _TrafficLogger(Keep(), default_codec())
+    box_logger.start()
+    sender = can.Bus(interface="virtual", channel=HUB_CHANNEL, receive_own_messages=False)
+    try:
+        for i in range(300):
+            sender.send(can.Message(arbitration_id=0x100, data=bytes([i % 256] * 8), is_extended_id=False))
+    finally:
+        sender.shutdown()
+    box_logger.stop()
+    box_logger.stop()  # once
+    assert box_logger.frames == 300 and [m.data[0] for m in logged] == [i % 256 for i in range(300)]

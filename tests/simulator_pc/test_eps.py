@@ -217,6 +217,7 @@ def test_an_episode_reset_that_keeps_the_watchdog_still_trips_and_stays_tripped(
     assert eps.faulted and eps.stats.watchdog_trips == 1  # counted from the command, not the reset
     eps.reset(keep_watchdog=True)
     assert eps.faulted and eps.target_steer_rad() == 0.0  # a reset is no sign of life
+    assert eps.stats.watchdog_trips == 1  # and no new trip: the same silence
     assert eps.on_frame(steer_frame(10, 0, 7))  # new numbering, the counter goes on: recovered
     assert not eps.faulted and eps.stats.recoveries == 1
     clock.t = 0.2
@@ -255,3 +256,13 @@ def test_output_stays_in_range_and_respects_the_rate(
         assert -MAX <= now <= MAX
         assert abs(now - previous) <= rate * dt + 1e-9
         previous = now
+
+
+def test_the_simulators_episode_reset_keeps_the_watchdog() -> None:
+    """`SimulatorPc._new_episode` resets the vehicle and the EPS but not the EPS's watchdog."""
+    from simulator_pc.process import SimulatorPc, SimulatorPcConfig
+
+    node = SimulatorPc(SimulatorPcConfig(), can_config=None)
+    assert node.eps.on_frame(steer_frame(0, 0, 1))
+    node._new_episode()
+    assert node.eps.armed and node.eps.target_steer_rad() == 0.0 and node.episodes == 2

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from numba import njit
 from numpy.typing import NDArray
 
 from bridge.noise import AnalogLink
@@ -378,3 +379,94 @@ def test_hough_smoothing_equals_the_slice_additions(seed: int, K: int, P: int, D
     assert kernels.smooth_offsets(acc, out)
     np.testing.assert_array_equal(out, sm)
     assert not kernels.smooth_offsets(acc, np.empty((K, P, D + 1)))
+
+
+@njit
+def _knot_sums(basis: np.ndarray, params: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    for n in range(basis.shape[0]):
+        out[n] = kernels._knot_sum(basis[n], params)
+
+
+@pytest.mark.parametrize("K", range(1, 13))
+def test_the_knot_sum_adds_in_numpys_order(K: int) -> None:
+    """The effective curvature as `mark_distance` forms it (`np.sum` of the products): equal
+    bit for bit for every allowed number of knots (numpy sums 8 and more pairwise)."""
+    rng = np.random.default_rng(K)
+    basis = rng.standard_normal((4000, K)) * np.exp(rng.uniform(-15.0, 15.0, (4000, K)))
+    params = rng.standard_normal(K + 2) * np.exp(rng.uniform(-10.0, 10.0, K + 2))
+    out = np.empty(4000)
+    _knot_sums(basis, params, out)
+    np.testing.assert_array_equal(out, np.sum(basis[None, None] * params[None, None, None, 2:], axis=-1)[0, 0])
+
+
+@pytest.mark.parametrize("K", [5, 8, 12])
+def test_scores_equal_the_numpy_form_on_the_gates_themselves(K: int) -> None:
+    """Each row's gate set to a candidate's exact numpy distance from its nearest mark: the
+    compiled pass must call it an inlier too (a last-bit difference or '<' would not)."""
+    det = MarkDetector(CameraModel(), MarkConfig(curvature_knots=K))
+    g, cfg = det.geometry, det.config
+    rng = np.random.default_rng(K)
+    cand = find_candidates(synthetic_bands(g, 11, 10, 4.0, False), g, cfg)
+    x, y = det._ground(cand)
+    params = hypotheses(rng, 4, det.profile.n_params)
+    basis = det.profile.basis(np.nan_to_num(x))
+    dist = np.abs(mark_distance(params[:, None, None, None, :], x[None, None], y[None, None], det._offsets[None, :, None, None], det.profile, basis[None, None]))
+    dmin = dist.min(axis=1)[0]  # (R, C), hypothesis 0
+    gate = det._gate_m.copy()
+    for r in range(g.n_rows):
+        cols = np.flatnonzero(cand.present[r])
+        if len(cols):
+            gate[r] = dmin[r, cols[0]]
+    det._gate_m = gate
+    got, ref = det._score(params, cand, x, y), _score_numpy(det, params, cand, x, y)
+    for a, b in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.count_nonzero(ref[3][0]) >= np.count_nonzero(cand.present.any(axis=1))  # every such cell is in
+    np.testing.assert_array_equal(det._refine(params, cand, x, y, 1), _refine_numpy(det, params, cand, x, y, 1))
+
+
+def test_the_scoring_passes_on_their_bounds() -> None:
+    """A straight road (psi = 0, kappa = 0): a point's |f| from the mark at o is |o - y - d|,
+    so exact values can be put on the gate, midway between two marks and on the view margin."""
+    P = 7
+    offsets = np.array([-1.75, 0.0, 1.75])
+    params = np.zeros((1, P))
+    x = np.array([[10.0, 10.0, 10.0]])
+    y = np.array([[0.25, 0.875, 0.5]])  # |f| 0.25 = the gate; midway between marks 1 and 2; 0.5 > gate
+    present = np.ones((1, 3), dtype=bool)
+    strength = np.array([[1.0, 2.0, 5.0]])
+    basis = np.zeros((1, 3, P - 2))
+    pred = np.array([[[2.0], [160.0], [318.0]]])  # marks 0 and 2 exactly on the in-view margins of 320 px
+    label, inlier = np.empty((1, 1, 3), np.int64), np.empty((1, 1, 3), bool)
+    support, missing = np.empty((1, 3, 1)), np.empty(1, np.int64)
+    solid = np.array([True, False, True])
+    gate = np.array([0.25])
+    assert kernels.score_cells(params, x, y, present, strength, basis, offsets, gate, pred, solid, 320.0, label, inlier, support, missing)
+    assert label[0, 0].tolist() == [1, 1, 1]  # the tie goes to the first of the two
+    assert inlier[0, 0].tolist() == [True, False, False]  # exactly on the gate is in
+    assert support[0, :, 0].tolist() == [0.0, 1.0, 0.0]
+    assert missing[0] == 2  # both solid marks are in view (on the margins) and unsupported
+    lab, act = np.empty((1, 3), np.int64), np.empty((1, 3), bool)
+    assert kernels.label_points(params, x[0], y[0], present[0], basis[0], offsets, np.full(3, 0.25), lab, act)
+    assert lab[0].tolist() == [1, 1, 1] and act[0].tolist() == [True, False, False]
+
+
+def test_a_mark_exactly_the_widest_plausible_is_a_candidate(detector: MarkDetector) -> None:
+    g = dataclasses.replace(detector.geometry, max_width_px=np.full(detector.geometry.n_rows, 8.0))
+    R, W = g.n_rows, g.width_px
+    row = 8  # stripe 6 px, edge operator 3 px: the peak at 200 centres the search on 203
+    stripe = np.zeros((R, W + 1))
+    stripe[row, 199:202] = [1.0, 5.0, 1.0]
+    bands = np.zeros((R, W))
+    bands[row, 199:208] = 1.5  # edges at 199 and 208, exactly: 9 px = the widest + 1
+    cs2 = np.zeros((R, W + 1))
+    np.cumsum(bands, axis=1, out=cs2[:, 1:])
+    ref = _second_half_numpy(stripe, np.full(R, 0.5), cs2.ravel(), g, detector.config)
+    assert np.count_nonzero(ref.present[row]) == 1
+    assert (ref.left_px[row, 0], ref.right_px[row, 0]) == (199.0, 208.0)
+    out = [np.empty((R, detector.config.max_candidates_per_row)) for _ in range(3)]
+    ix = g.index
+    C = kernels.stripe_candidates(
+        stripe, np.full(R, 0.5), 1.0, cs2.ravel(), ix["d_m"], ix["d_p"], ix["in_a"], g.dfits, g.operator_px, g.stripe_px, g.max_width_px, *out
+    )  # fmt: skip
+    assert C == 1 and (out[0][row, 0], out[1][row, 0]) == (199.0, 208.0)
