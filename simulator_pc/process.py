@@ -83,6 +83,13 @@ class SimulatorPcConfig:
             problem = _field_problem(f.name, getattr(self, f.name))
             if problem is not None:
                 raise ConfigError(f"simulator.{f.name}: {problem}")
+        if 1.0 / self.fps >= self.watchdog_s:
+            # one command per frame cannot keep a watchdog shorter than a frame fed (on
+            # simulation time in lockstep, on the wall clock in real time): every frame would trip it
+            raise ConfigError(
+                f"simulator.fps: at {self.fps:g} frames/s a frame lasts {1e3 / self.fps:.0f} ms, not less than the "
+                f"EPS watchdog's {self.watchdog_s * 1e3:.0f} ms (simulator.watchdog_s): raise fps or watchdog_s"
+            )
 
     @classmethod
     def resolve(cls, toml_path: str | None, overrides: dict[str, Any]) -> SimulatorPcConfig:

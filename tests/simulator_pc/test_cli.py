@@ -98,6 +98,13 @@ def test_bad_command_line_value_is_named_as_such(capsys: pytest.CaptureFixture[s
     one_line_error(capsys.readouterr().err, "command line: simulator.fps: must be in [1, 1000], got 0.0")
 
 
+def test_a_frame_longer_than_the_eps_watchdog_is_refused(capsys: pytest.CaptureFixture[str], one_line_error: Callable[..., None]) -> None:
+    # at 8 frames/s a command comes every 125 ms: a 100 ms watchdog would trip on every frame
+    assert main(["run", "--fps", "8", "--can-interface", "virtual", "--can-channel", "cfg-test"]) == 2
+    one_line_error(capsys.readouterr().err, "simulator.fps: at 8 frames/s a frame lasts 125 ms, not less than the EPS watchdog's 100 ms")
+    assert SimulatorPcConfig(fps=8.0, watchdog_s=0.2).fps == 8.0  # with a longer watchdog it runs
+
+
 def test_well_formed_config_is_read_with_cli_precedence(tmp_path: Path) -> None:
     cfg = tmp_path / "sim.toml"
     cfg.write_text("[simulator]\nfps = 50\nrandom_start = false\nwidth_px = 640\nnoise = 'clean'\n", encoding="utf-8")
