@@ -892,9 +892,6 @@ class MarkDetector:
         y = (g.g0[:, None, 1] + cand.centre_px * g.g1[:, None, 1]) / den
         return x, y
 
-    def _in_view(self, pred: FloatArray, margin: float = 2.0) -> BoolArray:
-        return np.isfinite(pred) & (pred >= margin) & (pred <= self.geometry.width_px - margin)
-
     def _points(self, cand: Candidates, x: FloatArray, y: FloatArray) -> _Points:
         xs = np.nan_to_num(x.reshape(-1))
         return _Points(

@@ -291,7 +291,7 @@ def _score_numpy(
     hh, rr, cc = np.nonzero(inlier)
     np.maximum.at(support, (hh, label[hh, rr, cc], rr), s[hh, rr, cc])
     pred = predict_columns(params, self._offsets, g.g0, g.g1, self.profile, g.gc)  # (H, M, R)
-    view = self._in_view(pred)
+    view = np.isfinite(pred) & (pred >= 2.0) & (pred <= self.geometry.width_px - 2.0)  # `_in_view` as it was
     missing = view & (support == 0) & self._solid[None, :, None]
     score = support.sum(axis=(1, 2)) - 1.0 * missing.sum(axis=(1, 2))
     return score, support, label, inlier, pred
