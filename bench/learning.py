@@ -1,6 +1,6 @@
 """Benchmark: in-process learning speed (actions/s) and the cost of one Smoothness evaluation.
 
-One action of the in-process experiments (`system_pc.experiments.ClosedLoop` + `Learner`) =
+One action of the in-process experiments (`system_pc.experiments.cli.ClosedLoop` + `Learner`) =
 simulator step + render, analog-link noise, JPEG round trip, perception + situation + reward +
 agent update. The paper's ~170,000 actions took 1.9 h at 25 frames/s; the target here is
 >= 2,000 actions/s at 320x240 on one core (under 90 s for 170,000). Prints figures, asserts
@@ -27,8 +27,8 @@ from typing import Any  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from system_pc.experiments import ClosedLoop, Settings, learner_mapping, make_learner  # noqa: E402
-from system_pc.smoothness import DEFAULT_LAM, smoothness  # noqa: E402
+from system_pc.experiments.cli import ClosedLoop, Settings, learner_mapping, make_learner  # noqa: E402
+from system_pc.learning.smoothness import DEFAULT_LAM, smoothness  # noqa: E402
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:

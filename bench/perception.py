@@ -42,11 +42,11 @@ from simulator_pc.camera import CameraConfig
 from simulator_pc.road import builtin_track
 from simulator_pc.simulation import Simulation
 from simulator_pc.vehicle import PRESETS
-from system_pc.acsd import AcsdConfig
-from system_pc.camera_model import CameraModel
-from system_pc.marks import MarkConfig
-from system_pc.perception import Perception, PerceptionConfig, match_state
-from system_pc.situations import SituationConfig, SituationDatabase
+from system_pc.learning.situations import SituationConfig, SituationDatabase
+from system_pc.perception.acsd import AcsdConfig
+from system_pc.perception.camera_model import CameraModel
+from system_pc.perception.marks import MarkConfig
+from system_pc.perception.pipeline import Perception, PerceptionConfig, match_state
 
 ACSD = AcsdConfig(lateral_bins=51, heading_bins=41, curvature_bins=21, quantise=False)
 

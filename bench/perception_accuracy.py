@@ -4,7 +4,7 @@ with and without the statistical database of mark positions.
     python bench/perception_accuracy.py [--runs 4] [--run-frames 30] [--json]
 
 Default: 4 runs x 30 consecutive frames on each of the 3 built-in tracks x 3 vehicles = 1,080
-frames per preset and search mode (`system_pc.perception_eval` describes the drive and the
+frames per preset and search mode (`system_pc.experiments.perception_accuracy` describes the drive and the
 metrics). Search modes:
 
 - ``statistics``: the guided search with the learned statistical database (windows from the
@@ -25,7 +25,7 @@ import json
 import os
 import time
 
-from system_pc.perception_eval import PRESET_NAMES, EvalSettings, _fmt, evaluate
+from system_pc.experiments.perception_accuracy import PRESET_NAMES, EvalSettings, _fmt, evaluate
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -2,7 +2,7 @@
 
     python bench/perception_tail.py [--actions 3000] [--seed 0] [--frames FILE.npz] [--json]
 
-1. Record: an in-process learning run from scratch (`system_pc.experiments.ClosedLoop` +
+1. Record: an in-process learning run from scratch (`system_pc.experiments.cli.ClosedLoop` +
    `Learner` with the System-PC process's default learner configuration, the simulator-pc's
    defaults: "gentle" track, compact car, svideo link, gray 320x240, JPEG round trip, a random
    start pose every episode, distance per frame from the vehicle's speed as the System-PC
@@ -35,9 +35,9 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from system_pc.experiments import ClosedLoop  # noqa: E402
+from system_pc.experiments.cli import ClosedLoop  # noqa: E402
 from system_pc.learner import Learner, LearnerConfig  # noqa: E402
-from system_pc.perception import Perception  # noqa: E402
+from system_pc.perception.pipeline import Perception  # noqa: E402
 
 
 def learner_config(seed: int) -> LearnerConfig:

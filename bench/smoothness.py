@@ -20,9 +20,14 @@ from pathlib import Path
 import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
-from system_pc.agent import Agent, AgentConfig
-from system_pc.knowledge import Checkpointer, KnowledgeSnapshot, load_knowledge, save_knowledge
-from system_pc.smoothness import DEFAULT_LAM, smoothness
+from system_pc.learning.agent import Agent, AgentConfig
+from system_pc.learning.knowledge import (
+    Checkpointer,
+    KnowledgeSnapshot,
+    load_knowledge,
+    save_knowledge,
+)
+from system_pc.learning.smoothness import DEFAULT_LAM, smoothness
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:

@@ -52,8 +52,8 @@ from urllib.parse import urlsplit
 import can
 
 from bridge.addresses import check_host
-from bridge.config_fields import shown
 from bridge.errors import CanBusError, LinkConfigError
+from common.config_fields import shown
 
 DEFAULT_HUB_PORT: Final = 54701
 """python-can-remote's default port (``can_remote.DEFAULT_PORT``); the converter box's too."""

@@ -53,7 +53,7 @@ from bridge.addresses import check_host
 from bridge.can_bus import DEFAULT_HUB_PORT, CanBusConfig, hub_url, open_bus
 from bridge.can_codec import CanCodec, Rejection, default_codec
 from bridge.errors import BridgeError, CanBusError, LinkConfigError
-from bridge.realtime import policy_name, priority_arg, request_fifo
+from common.realtime import policy_name, priority_arg, request_fifo
 
 logger = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ form (``cv2.remap``, ``np.convolve``, ``cv2.cvtColor``, hand-computed photometry
 `tests/bridge/test_noise.py` the effects themselves (bandwidths, noise sigma, combing, field
 doubling). ``svideo`` at 320x240, this pass alone: ~60 us gray, ~225 us BGR a frame (the OpenCV
 chain it replaced: ~180 / ~400 us, plus its Python). Compiled for its one signature when this
-module is imported and cached next to it, like `system_pc.kernels`; ``nogil`` so the simulator's
+module is imported and cached next to it, like `system_pc.perception.kernels`; ``nogil`` so the simulator's
 link threads run meanwhile. The only fast-math licences are no NaN / inf / signed zero (for
 vector min / max): no fused multiply-adds or reordered sums, so a seed gives the same frames
 on any x86-64 CPU the kernel is compiled for, not only on this one.

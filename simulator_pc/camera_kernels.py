@@ -7,7 +7,7 @@ project, erode every vertex a quarter pixel into its strip along the side's imag
 along the side at its ends), clamp far outside the image and round to fixed point. As ~25 numpy
 array calls this was about two thirds of a 320x240 render; the arithmetic is the same, in the
 same order except the matrix product's sums (rounding only). Compiled for its one signature at
-import and cached next to this file, like `system_pc.kernels`.
+import and cached next to this file, like `system_pc.perception.kernels`.
 """
 
 from __future__ import annotations

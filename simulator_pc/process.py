@@ -39,9 +39,9 @@ import numpy as np
 if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
-from bridge.config_fields import field_types, shown, value_problem
-from bridge.node import request_scheduling, run_node
-from bridge.realtime import priority_arg
+from common.config_fields import field_types, shown, value_problem
+from common.node import request_scheduling, run_node
+from common.realtime import priority_arg
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
 from simulator_pc.simulation import SimConfig, Simulation

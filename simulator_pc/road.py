@@ -61,7 +61,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
-from bridge.config_fields import named_problem, shown
+from common.config_fields import named_problem, shown
 from simulator_pc.errors import TrackFileError
 
 FloatArray = NDArray[np.float64]
@@ -447,7 +447,7 @@ def generate_road(config: GeneratorConfig, **kwargs: Any) -> Road:
 
 # -- track files ----------------------------------------------------------------------------
 def _field(table: Any, key: str, path: Path, where: str, kind: Any, default: Any = ...) -> Any:
-    """``table[key]`` checked against ``kind`` (`bridge.config_fields` rules: a float field takes
+    """``table[key]`` checked against ``kind`` (`common.config_fields` rules: a float field takes
     an integer too, only finite values, a bool field only true/false); integers come back as
     floats for float fields."""
     if not isinstance(table, dict):

@@ -24,16 +24,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from bridge.config_fields import shown, table_problem
-from system_pc.acsd import AcsdConfig
-from system_pc.agent import Agent, AgentConfig
+from common.config_fields import shown, table_problem
 from system_pc.errors import ConfigError, KnowledgeError
-from system_pc.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
-from system_pc.marks import MarkObservation
-from system_pc.perception import Perception, PerceptionConfig
-from system_pc.reward import LateralRewardConfig, lateral_reward
-from system_pc.situations import SituationConfig, SituationDatabase
-from system_pc.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
+from system_pc.learning.agent import Agent, AgentConfig
+from system_pc.learning.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
+from system_pc.learning.reward import LateralRewardConfig, lateral_reward
+from system_pc.learning.situations import SituationConfig, SituationDatabase
+from system_pc.learning.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
+from system_pc.perception.acsd import AcsdConfig
+from system_pc.perception.marks import MarkObservation
+from system_pc.perception.pipeline import Perception, PerceptionConfig
 
 _SITUATIONS_PREFIX = "situations."
 
@@ -89,7 +89,7 @@ class LearnerConfig:
         """Build from a [learner] table; the sub-tables go on top of the learner's defaults.
 
         Every value is first checked against its field's type, sub-tables included
-        (`bridge.config_fields`), then the learner's own ranges: a bad one is a `ConfigError`
+        (`common.config_fields`), then the learner's own ranges: a bad one is a `ConfigError`
         naming the field (``learner.perception.acsd.lateral_bins: expected an integer, got 'x'``).
         """
         if not isinstance(data, Mapping):
@@ -253,7 +253,7 @@ class Learner:
             self.tracker = SmoothnessTracker.from_history(hist, self.config.smoothness)
 
     def snapshot(self, metadata: Mapping[str, Any] | None = None) -> KnowledgeSnapshot:
-        """Everything learned so far, for `system_pc.knowledge.save_knowledge`."""
+        """Everything learned so far, for `system_pc.learning.knowledge.save_knowledge`."""
         arrays = dict(self.perception.to_arrays())
         arrays.update({_SITUATIONS_PREFIX + k: v for k, v in self.situations.to_arrays().items()})
         n = len(self.situations)

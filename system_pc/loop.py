@@ -37,7 +37,7 @@ class LoopConfig:
     can_port: int = 0
     corrupt_fraction: float = 0.0
     rt_priority: int = 0
-    """> 0: both PCs run under SCHED_FIFO at this priority (`bridge.realtime`)."""
+    """> 0: both PCs run under SCHED_FIFO at this priority (`common.realtime`)."""
     extra_system_args: tuple[str, ...] = ()
     extra_simulator_args: tuple[str, ...] = ()
     ready_timeout_s: float = 60.0

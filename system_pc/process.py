@@ -29,10 +29,10 @@ import numpy as np
 if TYPE_CHECKING:
     from bridge.runlog import RunLog
 
-from bridge.config_fields import shown
 from bridge.errors import FrameError
-from bridge.node import request_scheduling, run_node
-from bridge.realtime import priority_arg
+from common.config_fields import shown
+from common.node import request_scheduling, run_node
+from common.realtime import priority_arg
 from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
@@ -48,7 +48,7 @@ class BackgroundCheckpointer:
     """
 
     def __init__(self, path: Path, snapshot_fn: Any, every_actions: int) -> None:
-        from system_pc.knowledge import Checkpointer
+        from system_pc.learning.knowledge import Checkpointer
 
         self.snapshot_fn = snapshot_fn
         self.every_actions = max(1, int(every_actions))
@@ -159,8 +159,8 @@ class SystemPc:
         self.stop_requested = True
 
     def _open_learner(self) -> tuple[Any, Any]:
-        from system_pc.knowledge import load_knowledge
         from system_pc.learner import Learner
+        from system_pc.learning.knowledge import load_knowledge
 
         a = self.args
         snapshot = None

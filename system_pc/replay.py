@@ -19,8 +19,8 @@ import numpy as np
 
 from bridge.sources import RecordingFrameSource
 from system_pc.errors import KnowledgeError, PerceptionInputError
-from system_pc.knowledge import load_knowledge, save_knowledge
 from system_pc.learner import Learner
+from system_pc.learning.knowledge import load_knowledge, save_knowledge
 
 
 def replay(

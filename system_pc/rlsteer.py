@@ -2,7 +2,7 @@
 
 * ``rlsteer loop``: the two-PC loop on this machine (converter box, Simulator-PC, System-PC as
   three processes over zenoh and CAN), N actions, a printed summary and a rerun recording.
-* ``rlsteer experiment NAME``: the paper's experiments in-process (`system_pc.experiments`).
+* ``rlsteer experiment NAME``: the paper's experiments in-process (`system_pc.experiments.cli`).
 * ``rlsteer replay FILE``: the System-PC offline on a wire recording, deterministically.
 """
 
@@ -13,9 +13,9 @@ import json
 import sys
 from pathlib import Path
 
-from bridge.config_fields import positive_int_arg
 from bridge.errors import BridgeError
-from bridge.realtime import priority_arg
+from common.config_fields import positive_int_arg
+from common.realtime import priority_arg
 from system_pc.errors import SystemPcError
 
 
@@ -55,13 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["experiment"] and argv[1:] and argv[1] in ("-h", "--help"):
-        from system_pc.experiments import main as experiment_main
+        from system_pc.experiments.cli import main as experiment_main
 
         return int(experiment_main(argv[1:]))  # the experiments' own help
     args = build_parser().parse_args(argv)
     try:
         if args.command == "experiment":
-            from system_pc.experiments import main as experiment_main
+            from system_pc.experiments.cli import main as experiment_main
 
             return int(experiment_main(args.rest))
         if args.command == "replay":

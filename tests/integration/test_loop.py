@@ -18,8 +18,8 @@ import pytest
 from bridge.can_bus import free_port
 from bridge.can_codec import STEERING_CMD_ID
 from bridge.runlog import read_back, verify
-from system_pc.knowledge import load_knowledge
 from system_pc.launcher import LaunchError, ManagedProcess
+from system_pc.learning.knowledge import load_knowledge
 from system_pc.loop import LoopConfig, commands, run_loop
 
 pytestmark = pytest.mark.integration

@@ -11,8 +11,8 @@ from simulator_pc.road import builtin_track
 from simulator_pc.simulation import Simulation
 from simulator_pc.vehicle import vehicle_preset
 from system_pc.errors import ConfigError, KnowledgeError
-from system_pc.knowledge import load_knowledge, save_knowledge
 from system_pc.learner import Learner, LearnerConfig
+from system_pc.learning.knowledge import load_knowledge, save_knowledge
 
 
 def _drive(learner: Learner, n: int, seed: int = 0) -> list[int]:
