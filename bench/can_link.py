@@ -110,7 +110,9 @@ def percentiles_ms(latencies_ns: list[int]) -> dict[str, float]:
     }
 
 
-def send_paced(tx: SteeringSender, rate_hz: float, seconds: float, first_seq: int) -> dict[int, int]:
+def send_paced(
+    tx: SteeringSender, rate_hz: float, seconds: float, first_seq: int
+) -> dict[int, int]:
     """Send at ``rate_hz`` for ``seconds``; return send stamps by frame_seq."""
     period_ns = int(1e9 / rate_hz)
     count = int(rate_hz * seconds)
@@ -147,11 +149,15 @@ def codec_costs(n: int = 20000) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--seconds-25hz", type=float, default=20.0, help="duration at 25 Hz [s]")
     parser.add_argument("--seconds-1khz", type=float, default=5.0, help="duration at 1 kHz [s]")
     parser.add_argument("--json", action="store_true", help="JSON summary as the last line")
-    parser.add_argument("--role", choices=["sender", "receiver"], default="sender", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--role", choices=["sender", "receiver"], default="sender", help=argparse.SUPPRESS
+    )
     parser.add_argument("--url", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "receiver":
@@ -162,7 +168,9 @@ def main(argv: list[str] | None = None) -> int:
     receiver: Child | None = None
     try:
         url = box.wait_line(READY_PREFIX).split()[-1]
-        receiver = Child([sys.executable, str(Path(__file__).resolve()), "--role", "receiver", "--url", url])
+        receiver = Child(
+            [sys.executable, str(Path(__file__).resolve()), "--role", "receiver", "--url", url]
+        )
         receiver.wait_line("ready")
         phases = [("25 Hz", 25.0, args.seconds_25hz), ("1 kHz", 1000.0, args.seconds_1khz)]
         stamps: dict[str, dict[int, int]] = {}
@@ -191,7 +199,10 @@ def main(argv: list[str] | None = None) -> int:
         f"python {platform.python_version()}, {os.cpu_count()} CPUs, 1-min load average "
         f"{load_before:.2f} before / {os.getloadavg()[0]:.2f} after (other work shares the CPUs)"
     )
-    print(f"{'rate':>6} {'sent':>6} {'recv':>6} {'lost':>5} {'p50 ms':>8} {'p90 ms':>8} {'p99 ms':>8} {'max ms':>8}")
+    print(
+        f"{'rate':>6} {'sent':>6} {'recv':>6} {'lost':>5} "
+        f"{'p50 ms':>8} {'p90 ms':>8} {'p99 ms':>8} {'max ms':>8}"
+    )
     for name, _rate, _seconds in phases:
         sent = stamps[name]
         lat = [arrivals[s] - t for s, t in sent.items() if s in arrivals]

@@ -1,6 +1,6 @@
 """Benchmark: in-process learning speed (actions/s) and the cost of one Smoothness evaluation.
 
-One action of the in-process experiments (`system_pc.experiments.cli.ClosedLoop` + `Learner`) =
+One action of the in-process experiments (`system_pc.experiments.training.ClosedLoop` + `Learner`) =
 simulator step + render, analog-link noise, JPEG round trip, perception + situation + reward +
 agent update. The paper's ~170,000 actions took 1.9 h at 25 frames/s; the target here is
 >= 2,000 actions/s at 320x240 on one core (under 90 s for 170,000). Prints figures, asserts
@@ -27,7 +27,9 @@ from typing import Any  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from system_pc.experiments.cli import ClosedLoop, Settings, learner_mapping, make_learner  # noqa: E402
+from system_pc.experiments.settings import Settings  # noqa: E402
+from system_pc.experiments.tasks import learner_mapping, make_learner  # noqa: E402
+from system_pc.experiments.training import ClosedLoop  # noqa: E402
 from system_pc.learning.smoothness import DEFAULT_LAM, smoothness  # noqa: E402
 
 
@@ -48,8 +50,7 @@ def bench_loop(
 
     settings = Settings(name=task, actions=actions, seed=seed, noise=noise)
     learner = make_learner(learner_mapping(settings, task), np.random.default_rng(seed))
-    loop = ClosedLoop("gentle", "compact", noise, seed, random_start=True,
-                      camera={"color": color})
+    loop = ClosedLoop("gentle", "compact", noise, seed, random_start=True, camera={"color": color})
     stages = {"sim_step_render": 0.0, "noise": 0.0, "jpeg_round_trip": 0.0, "learner": 0.0}
     learner_parts: dict[str, float] = {}
     loop.reset()
@@ -108,6 +109,110 @@ def bench_smoothness(n_situations: int, rng: np.random.Generator) -> float:
     return 1e3 * _best_of(lambda: smoothness(q, counts, DEFAULT_LAM, 3), 20)
 
 
+def bench_knn_stage(task: str, noise: str, frames: int, seed: int) -> list[dict[str, Any]]:
+    """The kNN match stage (`SituationDatabase.match`, k = 5) with the compiled tail scan and
+    with its numpy reference (`system_pc.learning.situation_kernels`), on the situation vectors
+    a learning run of ``frames`` frames queries (from an empty database, as the learner does)
+    and on 10,000 random 4-d situations with a 255-situation tail (best-of-5 p50 and mean
+    [us]); and the time of one KD-tree rebuild over 100,000 situations [ms]."""
+    import gc
+
+    from system_pc.learning import situations
+    from system_pc.learning.situation_kernels import nearest_scan, nearest_scan_reference
+    from system_pc.learning.situations import SituationConfig, SituationDatabase
+
+    settings = Settings(name=task, actions=frames, seed=seed, noise=noise)
+    learner = make_learner(learner_mapping(settings, task), np.random.default_rng(seed))
+    loop = ClosedLoop("gentle", "compact", noise, seed, random_start=True)
+    loop.reset()
+    vectors, start = [], True
+    for _ in range(frames):
+        step = learner.step(loop.picture(), episode_start=start)
+        vectors.append(np.asarray(step.acsd, dtype=np.float64))
+        start = loop.step(step.action)
+        if start:
+            loop.reset()
+    run_config = learner.situations.config
+    rng = np.random.default_rng(seed)
+    hi = np.array([51.0, 41.0, 21.0, 0.0])
+    random_config = SituationConfig(dim=4, capacity=20_000)
+    stored, queries = rng.uniform(0, 1, (10_255, 4)) * hi, rng.uniform(0, 1, (3000, 4)) * hi
+
+    def replay_run() -> tuple[np.ndarray, SituationDatabase]:
+        db = SituationDatabase(run_config)
+        ts = np.empty(len(vectors))
+        for n, v in enumerate(vectors):
+            t0 = time.perf_counter()
+            db.match(v, 5)
+            ts[n] = time.perf_counter() - t0
+        return ts, db
+
+    def replay_random() -> tuple[np.ndarray, SituationDatabase]:
+        db = SituationDatabase(random_config)
+        for v in stored[:10_000]:
+            db.add(v)
+        db.rebuild()
+        for v in stored[10_000:]:
+            db.add(v)
+        ts = np.empty(len(queries))
+        for n, v in enumerate(queries):
+            t0 = time.perf_counter()
+            db.match(v, 5, grow=False)
+            ts[n] = time.perf_counter() - t0
+        return ts, db
+
+    out = []
+    workloads = (
+        (f"{task} run, {frames} frames", replay_run),
+        ("10,000 random 4-d + 255 tail", replay_random),
+    )
+    for name, replay in workloads:
+        times: dict[str, list[np.ndarray]] = {"kernel": [], "reference": []}
+        dbs = {}
+        gc.disable()
+        try:
+            scans = (("kernel", nearest_scan), ("reference", nearest_scan_reference))
+            for _ in range(5):  # interleaved, so both see the same machine load
+                for label, scan in scans:
+                    situations.nearest_scan = scan
+                    ts, dbs[label] = replay()
+                    times[label].append(ts)
+        finally:
+            situations.nearest_scan = nearest_scan
+            gc.enable()
+        p50 = {k: 1e6 * min(float(np.median(t)) for t in v) for k, v in times.items()}
+        mean = {k: 1e6 * min(float(t.mean()) for t in v) for k, v in times.items()}
+        same = all(
+            np.array_equal(getattr(dbs["kernel"], a), getattr(dbs["reference"], a))
+            for a in ("vectors", "visits", "action_counts")
+        )
+        out.append(
+            {
+                "workload": name,
+                "situations": len(dbs["kernel"]),
+                "p50_us": p50,
+                "mean_us": mean,
+                "kernel_saves_p50_percent": 100.0 * (1.0 - p50["kernel"] / p50["reference"]),
+                "same_databases": same,
+            }
+        )
+    big = SituationDatabase(
+        SituationConfig(dim=4, capacity=200_000, rebuild_min=10**6, rebuild_max=10**6)
+    )
+    for v in rng.uniform(0, 1, (100_000, 4)) * hi:
+        big.add(v)
+    rebuilds = []
+    for _ in range(5):
+        big.add(rng.uniform(0, 1, 4) * hi)
+        t0 = time.perf_counter()
+        big.rebuild()
+        rebuilds.append(time.perf_counter() - t0)
+    out.append(
+        {"workload": "KD-tree rebuild, 100,000 4-d situations", "rebuild_ms": 1e3 * min(rebuilds)}
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--actions", type=int, default=2000, help="timed actions per configuration")
@@ -128,27 +233,46 @@ def main(argv: list[str] | None = None) -> int:
         "cpus_used": args.cores or os.cpu_count(),
         "loop": [],
     }
-    print(f"in-process learning loop, 320x240, task {args.task}, noise {args.noise}, "
-          f"{args.actions} timed actions each, {args.cores or 'all'} core(s)")
+    print(
+        f"in-process learning loop, 320x240, task {args.task}, noise {args.noise}, "
+        f"{args.actions} timed actions each, {args.cores or 'all'} core(s)"
+    )
     configs = [("bgr", True), ("gray", True), ("gray", False)]
     for color, jpeg in configs:
         r = bench_loop(args.task, args.noise, color, args.actions, args.warmup, jpeg, args.seed)
         results["loop"].append(r)
         stages = ", ".join(f"{k} {v:.3f}" for k, v in r["stage_ms"].items())
         parts = ", ".join(f"{k} {v:.3f}" for k, v in r["learner_timings_ms"].items())
-        print(f"  {color:4s} {'jpeg' if jpeg else 'raw '}: {r['actions_per_s']:7.0f} actions/s "
-              f"({r['ms_per_action']:.3f} ms/action; {stages}) "
-              f"[learner: {parts}] -> 170,000 actions in {r['seconds_for_170k_actions']:.0f} s")
+        print(
+            f"  {color:4s} {'jpeg' if jpeg else 'raw '}: {r['actions_per_s']:7.0f} actions/s "
+            f"({r['ms_per_action']:.3f} ms/action; {stages}) "
+            f"[learner: {parts}] -> 170,000 actions in {r['seconds_for_170k_actions']:.0f} s"
+        )
     rng = np.random.default_rng(args.seed)
     for n in (1_000, 10_000):
         ms = bench_smoothness(n, rng)
         results[f"smoothness_{n}_situations_ms"] = ms
         print(f"  one Smoothness evaluation over {n:,} situations x 11 actions: {ms:.3f} ms")
+    print("  kNN match stage (k = 5), compiled tail scan vs its numpy reference:")
+    results["knn_stage"] = bench_knn_stage(args.task, args.noise, 3000, args.seed)
+    for r in results["knn_stage"]:
+        if "rebuild_ms" in r:
+            print(f"    {r['workload']}: {r['rebuild_ms']:.1f} ms (best of 5)")
+            continue
+        print(
+            f"    {r['workload']:30s} ({r['situations']:,} situations): p50 "
+            f"{r['p50_us']['kernel']:.1f} vs {r['p50_us']['reference']:.1f} us, mean "
+            f"{r['mean_us']['kernel']:.1f} vs {r['mean_us']['reference']:.1f} us -> the kernel "
+            f"saves {r['kernel_saves_p50_percent']:.0f} % of the stage; same databases: "
+            f"{r['same_databases']}"
+        )
     best = max(r["actions_per_s"] for r in results["loop"])
     results["target_actions_per_s"] = 2000
     results["target_met_by_best_configuration"] = bool(best >= 2000)
-    print(f"  target >= 2,000 actions/s: best configuration {best:.0f} actions/s -> "
-          f"{'met' if best >= 2000 else 'NOT met'}")
+    print(
+        f"  target >= 2,000 actions/s: best configuration {best:.0f} actions/s -> "
+        f"{'met' if best >= 2000 else 'NOT met'}"
+    )
     if args.json:
         print(json.dumps(results))
     return 0

@@ -4,8 +4,8 @@ with and without the statistical database of mark positions.
     python bench/perception_accuracy.py [--runs 4] [--run-frames 30] [--json]
 
 Default: 4 runs x 30 consecutive frames on each of the 3 built-in tracks x 3 vehicles = 1,080
-frames per preset and search mode (`system_pc.experiments.perception_accuracy` describes the drive and the
-metrics). Search modes:
+frames per preset and search mode (`system_pc.experiments.perception_accuracy` describes the
+drive and the metrics). Search modes:
 
 - ``statistics``: the guided search with the learned statistical database (windows from the
   learned frame-to-frame distribution, vertical check, prior in the labelling), full search as
@@ -41,14 +41,36 @@ def main(argv: list[str] | None = None) -> int:
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 shared cores)")
     for preset in args.presets.split(","):
         for mode in args.modes.split(","):
-            for calibrate in ((False, True) if preset in ("camera-on-monitor", "harsh") and mode == "statistics" else (preset in ("camera-on-monitor", "harsh"),)):
+            for calibrate in (
+                (False, True)
+                if preset in ("camera-on-monitor", "harsh") and mode == "statistics"
+                else (preset in ("camera-on-monitor", "harsh"),)
+            ):
                 t0 = time.perf_counter()
-                r = evaluate(EvalSettings(preset=preset, runs_per_pair=args.runs, run_frames=args.run_frames, seed=args.seed, search=mode, calibrate=calibrate))
+                r = evaluate(
+                    EvalSettings(
+                        preset=preset,
+                        runs_per_pair=args.runs,
+                        run_frames=args.run_frames,
+                        seed=args.seed,
+                        search=mode,
+                        calibrate=calibrate,
+                    )
+                )
                 r["wall_s"] = round(time.perf_counter() - t0, 1)
                 rows.append(r)
                 print(_fmt(r), flush=True)
         # no odometry: perception is not told the distance per frame
-        r = evaluate(EvalSettings(preset=preset, runs_per_pair=args.runs, run_frames=args.run_frames, seed=args.seed, use_travel=False, calibrate=preset in ("camera-on-monitor", "harsh")))
+        r = evaluate(
+            EvalSettings(
+                preset=preset,
+                runs_per_pair=args.runs,
+                run_frames=args.run_frames,
+                seed=args.seed,
+                use_travel=False,
+                calibrate=preset in ("camera-on-monitor", "harsh"),
+            )
+        )
         rows.append(r)
         print(_fmt(r), flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.2f}")

@@ -2,7 +2,7 @@
 
     python bench/perception_tail.py [--actions 3000] [--seed 0] [--frames FILE.npz] [--json]
 
-1. Record: an in-process learning run from scratch (`system_pc.experiments.cli.ClosedLoop` +
+1. Record: an in-process learning run from scratch (`system_pc.experiments.training.ClosedLoop` +
    `Learner` with the System-PC process's default learner configuration, the simulator-pc's
    defaults: "gentle" track, compact car, svideo link, gray 320x240, JPEG round trip, a random
    start pose every episode, distance per frame from the vehicle's speed as the System-PC
@@ -35,7 +35,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from system_pc.experiments.cli import ClosedLoop  # noqa: E402
+from system_pc.experiments.training import ClosedLoop  # noqa: E402
 from system_pc.learner import Learner, LearnerConfig  # noqa: E402
 from system_pc.perception.pipeline import Perception  # noqa: E402
 
@@ -46,11 +46,18 @@ def learner_config(seed: int) -> LearnerConfig:
 
 
 def record(actions: int, seed: int) -> tuple[np.ndarray, np.ndarray, float, Any]:
-    """Pictures (N, H, W) uint8, episode-start flags (N,), distance per frame [m], perception config."""
+    """Pictures (N, H, W) uint8, episode-start flags (N,), distance per frame [m], perception
+    config."""
     config = learner_config(seed)
     learner = Learner(config, np.random.default_rng(config.seed))
     loop = ClosedLoop(
-        "gentle", "compact", "svideo", seed, random_start=True, start_offset_max_m=1.5, start_heading_max_rad=0.08,
+        "gentle",
+        "compact",
+        "svideo",
+        seed,
+        random_start=True,
+        start_offset_max_m=1.5,
+        start_heading_max_rad=0.08,
         camera={"color": "gray"},
     )
     sim = loop.env.sim
@@ -106,9 +113,14 @@ def replay(frames: np.ndarray, starts: np.ndarray, travel: float, config: Any) -
     out["by_kind"] = by
     rb = np.asarray(rebuilt)
     if rb.any():
-        out["rebuild"] = {"per_1000": round(1000.0 * float(rb.sum()) / n, 1), "p50_ms": round(float(np.percentile(t[rb], 50)), 3)}
+        out["rebuild"] = {
+            "per_1000": round(1000.0 * float(rb.sum()) / n, 1),
+            "p50_ms": round(float(np.percentile(t[rb], 50)), 3),
+        }
     slow = t > 5.0
-    out["slow_frames_by_kind"] = {k: int(np.count_nonzero(slow & (ka == k))) for k in sorted(set(kinds))}
+    out["slow_frames_by_kind"] = {
+        k: int(np.count_nonzero(slow & (ka == k))) for k in sorted(set(kinds))
+    }
     out["counters"] = perception.counters
     return out
 
@@ -117,8 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--actions", type=int, default=3000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--frames", type=Path, help="cache of the recorded pictures (.npz): reused when it exists")
-    p.add_argument("--repeats", type=int, default=1, help="replays (timings pooled per frame: the best of them)")
+    p.add_argument(
+        "--frames", type=Path, help="cache of the recorded pictures (.npz): reused when it exists"
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="replays (timings pooled per frame: the best of them)",
+    )
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
@@ -131,21 +150,33 @@ def main(argv: list[str] | None = None) -> int:
     else:
         t0 = time.perf_counter()
         frames, starts, travel, config = record(args.actions, args.seed)
-        print(f"recorded {len(frames)} frames of a learning run from scratch in {time.perf_counter() - t0:.1f} s")
+        print(
+            f"recorded {len(frames)} frames of a learning run from scratch "
+            f"in {time.perf_counter() - t0:.1f} s"
+        )
         if args.frames is not None:
             np.savez_compressed(args.frames, frames=frames, starts=starts, travel=travel)
     if config is None:
         config = learner_config(args.seed).perception
     print(f"load average: {os.getloadavg()[0]:.2f} (2 shared cores); pinned to one CPU")
     r = replay(frames, starts, travel, config)
-    print(f"{r['frames']} frames, {r['episodes']} episode starts; perception per frame [ms]: "
-          f"p50 {r['p50_ms']:.3f}  p90 {r['p90_ms']:.3f}  p99 {r['p99_ms']:.3f}  p99.9 {r['p99.9_ms']:.3f}  "
-          f"max {r['max_ms']:.3f}; frames over 5 ms: {r['over_5ms_per_1000']} per 1,000")
+    print(
+        f"{r['frames']} frames, {r['episodes']} episode starts; perception per frame [ms]: "
+        f"p50 {r['p50_ms']:.3f}  p90 {r['p90_ms']:.3f}  p99 {r['p99_ms']:.3f}  "
+        f"p99.9 {r['p99.9_ms']:.3f}  "
+        f"max {r['max_ms']:.3f}; frames over 5 ms: {r['over_5ms_per_1000']} per 1,000"
+    )
     for k, v in r["by_kind"].items():
-        print(f"  {k:<18} {v['per_1000']:7.1f} per 1,000 frames  p50 {v['p50_ms']:.3f} ms  max {v['max_ms']:.3f} ms"
-              f"  (over 5 ms: {r['slow_frames_by_kind'][k]})")
+        print(
+            f"  {k:<18} {v['per_1000']:7.1f} per 1,000 frames  p50 {v['p50_ms']:.3f} ms  "
+            f"max {v['max_ms']:.3f} ms"
+            f"  (over 5 ms: {r['slow_frames_by_kind'][k]})"
+        )
     if "rebuild" in r:
-        print(f"  database rebuilt on {r['rebuild']['per_1000']} per 1,000 frames, those frames p50 {r['rebuild']['p50_ms']:.3f} ms")
+        print(
+            f"  database rebuilt on {r['rebuild']['per_1000']} per 1,000 frames, "
+            f"those frames p50 {r['rebuild']['p50_ms']:.3f} ms"
+        )
     if args.json:
         print(json.dumps(r))
     return 0

@@ -23,8 +23,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bridge.runlog import Entities as E
-from bridge.runlog import RunLog, RunLogConfig, merge_parts, new_recording_id, part_path, read_back
+from bridge.runlog.config import RunLogConfig, new_recording_id
+from bridge.runlog.entities import Entities as E
+from bridge.runlog.log import RunLog
+from bridge.runlog.merge import merge_parts, part_path
+from bridge.runlog.readback import read_back
 
 
 def synthetic_jpegs(count: int, rng: np.random.Generator) -> list[bytes]:
@@ -48,7 +51,9 @@ class Inputs:
     """Per-frame inputs drawn before timing starts (pools of distinct arrays)."""
 
     def __init__(self, rng: np.random.Generator, pool: int = 101) -> None:
-        self.jpegs = synthetic_jpegs(pool, rng)  # distinct frames: no repeats inside a compressed chunk
+        self.jpegs = synthetic_jpegs(
+            pool, rng
+        )  # distinct frames: no repeats inside a compressed chunk
         self.marks = [rng.random((12, 2)) * (320, 240) for _ in range(pool)]
         self.acsd = [rng.random(16) for _ in range(pool)]
         self.dist = [rng.random(5) for _ in range(pool)]
@@ -94,8 +99,10 @@ def run(actions: int, image_every: int, q_every: int) -> dict[str, float | int]:
         parts = [part_path(run_path, "system"), part_path(run_path, "simulator")]
         base = RunLogConfig(recording_id=rid, image_every_n=image_every, q_table_every_n=q_every)
         t_sys = t_sim = 0.0
-        with RunLog(replace(base, save_path=parts[0])) as sys_log, \
-                RunLog(replace(base, save_path=parts[1])) as sim_log:
+        with (
+            RunLog(replace(base, save_path=parts[0])) as sys_log,
+            RunLog(replace(base, save_path=parts[1])) as sim_log,
+        ):
             sys_log.send_blueprint()
             sim_log.road_map(E.ROAD, road, half_width_m=3.5)
             for i in range(actions):
@@ -144,12 +151,17 @@ def main() -> None:
     rows = [run(args.actions, args.image_every, args.q_every)]
     if args.image_every != 1:
         rows.append(run(min(args.actions, 2_000), 1, args.q_every))  # every frame, for contrast
-    print(f"{'actions':>8} {'img/n':>5} {'jpeg B':>7} {'MB':>7} {'MB/10k':>7} "
-          f"{'us/act sys':>10} {'us/act sim':>10} {'us/act off':>10}")
+    print(
+        f"{'actions':>8} {'img/n':>5} {'jpeg B':>7} {'MB':>7} {'MB/10k':>7} "
+        f"{'us/act sys':>10} {'us/act sim':>10} {'us/act off':>10}"
+    )
     for r in rows:
-        print(f"{r['actions']:>8} {r['image_every_n']:>5} {r['jpeg_bytes_mean']:>7} {r['merged_mb']:>7} "
-              f"{r['mb_per_10k_actions']:>7} {r['us_per_action_system']:>10} "
-              f"{r['us_per_action_simulator']:>10} {r['us_per_action_disabled']:>10}")
+        print(
+            f"{r['actions']:>8} {r['image_every_n']:>5} {r['jpeg_bytes_mean']:>7} "
+            f"{r['merged_mb']:>7} "
+            f"{r['mb_per_10k_actions']:>7} {r['us_per_action_system']:>10} "
+            f"{r['us_per_action_simulator']:>10} {r['us_per_action_disabled']:>10}"
+        )
     print(json.dumps(rows))
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import cv2
 
+from common.jit import NO_JIT
 from simulator_pc.baseline import PurePursuit
 from simulator_pc.camera import CameraConfig
 from simulator_pc.road import builtin_track
@@ -49,22 +50,32 @@ def run(width: int, height: int, color: str, steps: int) -> dict[str, Any]:
     cpu = time.thread_time() - c0
     total = phys + rend
     return {
-        "size": f"{width}x{height}", "color": color, "steps": steps,
-        "steps_per_s": round(steps / total, 1), "cpu_steps_per_s": round(steps / max(cpu, 1e-9), 1),
-        "physics_ms": round(phys / steps * 1e3, 4), "render_ms": round(rend / steps * 1e3, 4),
+        "size": f"{width}x{height}",
+        "color": color,
+        "steps": steps,
+        "steps_per_s": round(steps / total, 1),
+        "cpu_steps_per_s": round(steps / max(cpu, 1e-9), 1),
+        "physics_ms": round(phys / steps * 1e3, 4),
+        "render_ms": round(rend / steps * 1e3, 4),
     }
 
 
 def best_of(width: int, height: int, color: str, steps: int, rounds: int) -> dict[str, Any]:
     results = [run(width, height, color, steps) for _ in range(rounds)]
     best = max(results, key=lambda r: r["steps_per_s"])
-    return {**best, "rounds": rounds, "median_steps_per_s": statistics.median(r["steps_per_s"] for r in results)}
+    return {
+        **best,
+        "rounds": rounds,
+        "median_steps_per_s": statistics.median(r["steps_per_s"] for r in results),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
     ap.add_argument("--steps", type=int, default=3000, help="steps per round (default 3000)")
-    ap.add_argument("--rounds", type=int, default=3, help="rounds per configuration; the fastest is reported")
+    ap.add_argument(
+        "--rounds", type=int, default=3, help="rounds per configuration; the fastest is reported"
+    )
     ap.add_argument("--cores", type=int, default=1, help="pin to this many CPUs (0 = no pinning)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = ap.parse_args(argv)
@@ -76,10 +87,18 @@ def main(argv: list[str] | None = None) -> int:
         os.sched_setaffinity(0, set(cpus))
     cv2.setNumThreads(max(args.cores, 0))
     rows = [
-        best_of(w, h, c, args.steps, args.rounds) for (w, h) in ((320, 240), (640, 480)) for c in ("bgr", "gray")
+        best_of(w, h, c, args.steps, args.rounds)
+        for (w, h) in ((320, 240), (640, 480))
+        for c in ("bgr", "gray")
     ]
-    print(f"{args.steps} steps x best of {args.rounds} rounds, {args.cores or 'all'} core(s)")
-    print(f"{'size':>8} {'color':>5} {'steps/s':>9} {'median':>9} {'cpu steps/s':>12} {'physics ms':>11} {'render ms':>10}")
+    print(
+        f"{args.steps} steps x best of {args.rounds} rounds, {args.cores or 'all'} core(s), "
+        f"camera geometry: {'numpy reference (RLSTEER_NO_JIT)' if NO_JIT else 'compiled'}"
+    )
+    print(
+        f"{'size':>8} {'color':>5} {'steps/s':>9} {'median':>9} {'cpu steps/s':>12} "
+        f"{'physics ms':>11} {'render ms':>10}"
+    )
     for r in rows:
         print(
             f"{r['size']:>8} {r['color']:>5} {r['steps_per_s']:>9} {r['median_steps_per_s']:>9} "

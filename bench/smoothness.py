@@ -21,12 +21,8 @@ import numpy as np
 from scipy.interpolate import make_smoothing_spline
 
 from system_pc.learning.agent import Agent, AgentConfig
-from system_pc.learning.knowledge import (
-    Checkpointer,
-    KnowledgeSnapshot,
-    load_knowledge,
-    save_knowledge,
-)
+from system_pc.learning.checkpoint import Checkpointer
+from system_pc.learning.knowledge import KnowledgeSnapshot, load_knowledge, save_knowledge
 from system_pc.learning.smoothness import DEFAULT_LAM, smoothness
 
 

@@ -3,6 +3,8 @@
     python bench/video_link.py            # full run (about a minute)
     python bench/video_link.py --quick    # fewer frames
     python bench/video_link.py --json     # machine-readable summary as the last line
+    python bench/video_link.py --noise-only             # part 1 only
+    RLSTEER_NO_JIT=1 python bench/video_link.py --noise-only  # with the line pass in numpy
 
 Prints:
 
@@ -45,10 +47,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bridge.frame import encode_jpeg  # noqa: E402
-from bridge.noise import PRESET_ORDER, AnalogLink  # noqa: E402
+from bridge.noise.config import PRESET_ORDER  # noqa: E402
+from bridge.noise.link import AnalogLink  # noqa: E402
 from bridge.seqcode import SeqCode  # noqa: E402
 from bridge.video_tool import road_pattern  # noqa: E402
 from bridge.zenoh_config import free_tcp_port  # noqa: E402
+from common.jit import NO_JIT  # noqa: E402
 
 SIZES = ((320, 240), (640, 480))
 
@@ -258,15 +262,17 @@ def print_noise(rows: list[dict[str, Any]]) -> None:
     print("   (noise cpu: CPU time of this thread, unaffected by being descheduled; seqcode:")
     print("    reading the stamped frame number back from a noisy picture, p50)")
     print(
-        f"{'size':>8} {'img':>4} {'preset':>18} {'n':>5} {'noise p50':>10} {'p99':>8} {'cpu p50':>8} "
+        f"{'size':>8} {'img':>4} {'preset':>18} {'n':>5} {'noise p50':>10} {'p99':>8} "
+        f"{'cpu p50':>8} "
         f"{'enc p50':>8} {'p99':>8} {'both p50':>9} {'p99':>8} {'seqcode':>8}  [us]"
     )
     for r in rows:
         print(
             f"{r['size']:>8} {r['image']:>4} {r['preset']:>18} {r['frames']:>5} "
-            f"{_f(r['noise_us_p50'], 10)} {_f(r['noise_us_p99'], 8)} {_f(r['noise_cpu_us_p50'], 8)} "
-            f"{_f(r['encode_us_p50'], 8)} "
-            f"{_f(r['encode_us_p99'], 8)} {_f(r['noise_encode_us_p50'], 9)} {_f(r['noise_encode_us_p99'], 8)} "
+            f"{_f(r['noise_us_p50'], 10)} {_f(r['noise_us_p99'], 8)} "
+            f"{_f(r['noise_cpu_us_p50'], 8)} {_f(r['encode_us_p50'], 8)} "
+            f"{_f(r['encode_us_p99'], 8)} {_f(r['noise_encode_us_p50'], 9)} "
+            f"{_f(r['noise_encode_us_p99'], 8)} "
             f"{_f(r['seqcode_decode_us_p50'], 8)}"
         )
 
@@ -294,6 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer frames per case")
     parser.add_argument("--no-sweep", action="store_true", help="skip the QoS sweep")
+    parser.add_argument(
+        "--noise-only", action="store_true", help="only the noise + encode cost (part 1)"
+    )
     parser.add_argument("--json", action="store_true", help="summary JSON as the last line")
     parser.add_argument(
         "--fifo", type=int, default=10, metavar="PRIO",
@@ -305,9 +314,16 @@ def main(argv: list[str] | None = None) -> int:
     # which moved by milliseconds between otherwise identical runs.
     n25 = 150 if args.quick else 500
     nmax = 2000 if args.quick else 6000
-    print(f"video link benchmark: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}")
+    print(
+        f"video link benchmark: {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.2f}, "
+        f"line pass: {'numpy reference (RLSTEER_NO_JIT)' if NO_JIT else 'compiled'}"
+    )
     noise_rows = noise_cost(150 if args.quick else 400)
     print_noise(noise_rows)
+    if args.noise_only:
+        if args.json:
+            print(json.dumps({"noise": noise_rows}))
+        return 0
     link_rows = []
     for size in SIZES:
         link_rows.append(run_pair(size=size, fps=25, count=n25))

@@ -32,12 +32,16 @@ def check_host(host: str, *, allow_remote: bool, what: str) -> str:
                 "(host names need allow_remote: two hosts or a compose network)"
             ) from None
         if not _HOSTNAME.fullmatch(host) or len(host) > 253 or host.replace(".", "").isdigit():
-            raise LinkConfigError(f"{what}: {host!r} is neither an IP address nor a host name") from None
+            raise LinkConfigError(
+                f"{what}: {host!r} is neither an IP address nor a host name"
+            ) from None
         return host.lower()
     if addr in WILDCARDS:
         raise LinkConfigError(f"{what}: wildcard addresses are never allowed")
     if not addr.is_loopback and not allow_remote:
-        raise LinkConfigError(f"{what}: {host} is not a loopback address (set allow_remote to use it)")
+        raise LinkConfigError(
+            f"{what}: {host} is not a loopback address (set allow_remote to use it)"
+        )
     return str(addr)
 
 
@@ -51,7 +55,8 @@ def is_name(host: str) -> bool:
 
 
 def resolves_to_wildcard(host: str, port: int) -> bool | None:
-    """True if the name resolves to a wildcard address, False if not, None if it does not resolve."""
+    """True if the name resolves to a wildcard address, False if not, None if it does not
+    resolve."""
     try:
         infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
     except OSError:

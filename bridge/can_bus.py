@@ -25,7 +25,8 @@ Interfaces:
   device is set by the OS, not by python-can::
 
       sudo ip link set can0 type can bitrate 500000 && sudo ip link set can0 up
-      # or a virtual one:  sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set vcan0 up
+      # or a virtual one:
+      sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && sudo ip link set vcan0 up
 
   so ``bitrate`` is not passed to it. A kernel without AF_CAN (like the CI machine) fails
   to open it with a clear :class:`~bridge.errors.CanBusError`.
@@ -46,13 +47,14 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 from urllib.parse import urlsplit
 
 import can
 
 from bridge.addresses import check_host
 from bridge.errors import CanBusError, LinkConfigError
+from common.config import Config
 from common.config_fields import shown
 
 DEFAULT_HUB_PORT: Final = 54701
@@ -96,7 +98,7 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 @dataclass(frozen=True)
-class CanBusConfig:
+class CanBusConfig(Config):
     """Which CAN bus to open.
 
     ``interface``: a python-can interface name (``remote``, ``virtual``, ``socketcan``, ...);
@@ -105,14 +107,15 @@ class CanBusConfig:
     ``allow_remote``: a ``remote`` hub URL may name a non-loopback host or a host name.
     """
 
+    section: ClassVar[str] = "can"
+    error: ClassVar[type[Exception]] = LinkConfigError
+
     interface: str = DEFAULT_INTERFACE
     channel: str = DEFAULT_CHANNEL
     bitrate: int = DEFAULT_BITRATE
     allow_remote: bool = False
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.allow_remote, bool):
-            raise LinkConfigError(f"can.allow_remote: must be true or false, got {self.allow_remote!r}")
+    def check(self) -> None:
         _check_interface(self.interface)
         _check_channel(self.interface, self.channel, self.allow_remote)
         _check_bitrate(self.bitrate)
@@ -136,7 +139,9 @@ class CanBusConfig:
     # ------------------------------------------------------------------ loading
 
     @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any], *, source: str = "config") -> CanBusConfig:
+    def from_mapping(
+        cls, mapping: Any, *, section: str | None = None, source: str = "config"
+    ) -> CanBusConfig:
         """Build from a mapping with keys ``interface``, ``channel``, ``bitrate`` (all optional).
 
         Unknown keys are an error naming the key and ``source``; a missing channel is the
@@ -176,18 +181,26 @@ class CanBusConfig:
         if toml_path is not None:
             stack.append((str(toml_path), _read_toml_table(toml_path)))
         stack.append(("environment", _env_layer(os.environ if env is None else env)))
-        cli = {"interface": interface, "channel": channel, "bitrate": bitrate, "allow_remote": allow_remote}
+        cli = {
+            "interface": interface,
+            "channel": channel,
+            "bitrate": bitrate,
+            "allow_remote": allow_remote,
+        }
         stack.append(("command line", {k: v for k, v in cli.items() if v is not None}))
 
         known = {f.name for f in fields(cls)}
         merged: dict[str, Any] = {}
         origin: dict[str, str] = {}  # field -> the layer that set it, for error messages
         for source, layer in stack:
-            unknown = sorted(set(layer) - known)
+            if not isinstance(layer, Mapping):
+                raise LinkConfigError(f"{source}: expected a table, got {shown(layer)}")
+            unknown = sorted(str(k) for k in set(layer) - known)
             if unknown:
+                names = ", ".join(f"'{k}'" for k in unknown)
                 raise LinkConfigError(
-                    f"{source}: unknown CAN setting(s) {', '.join(unknown)}; known: "
-                    f"{', '.join(sorted(known))}"
+                    f"{source}: can: unknown field{'s' if len(unknown) > 1 else ''} {names}"
+                    f" (known: {', '.join(sorted(known))})"
                 )
             if "interface" in layer and "channel" not in layer:
                 merged.pop("channel", None)  # a new interface brings its own default channel
@@ -252,7 +265,9 @@ def _check_bitrate(bitrate: object) -> None:
     if isinstance(bitrate, bool) or not isinstance(bitrate, int):
         raise LinkConfigError(f"can.bitrate: must be an integer [bit/s], got {bitrate!r}")
     if not _MIN_BITRATE <= bitrate <= _MAX_BITRATE:
-        raise LinkConfigError(f"can.bitrate: {bitrate} bit/s outside {_MIN_BITRATE}..{_MAX_BITRATE}")
+        raise LinkConfigError(
+            f"can.bitrate: {bitrate} bit/s outside {_MIN_BITRATE}..{_MAX_BITRATE}"
+        )
 
 
 def _check_hub_url(url: str, allow_remote: bool) -> None:
@@ -300,7 +315,10 @@ def _parse_bitrate(value: Any) -> int:
 def _env_layer(env: Mapping[str, str]) -> dict[str, Any]:
     layer: dict[str, Any] = {}
     for key, name in (
-        ("interface", ENV_INTERFACE), ("channel", ENV_CHANNEL), ("bitrate", ENV_BITRATE), ("allow_remote", ENV_ALLOW_REMOTE),
+        ("interface", ENV_INTERFACE),
+        ("channel", ENV_CHANNEL),
+        ("bitrate", ENV_BITRATE),
+        ("allow_remote", ENV_ALLOW_REMOTE),
     ):
         value = env.get(name, "").strip()
         if value:
@@ -315,7 +333,9 @@ def _read_toml_table(path: Path | str) -> Mapping[str, Any]:
     except OSError as exc:
         raise LinkConfigError(f"{path}: cannot read CAN config: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
-        raise LinkConfigError(f"{path}: cannot read CAN config: not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
+        raise LinkConfigError(
+            f"{path}: cannot read CAN config: not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from exc
     except tomllib.TOMLDecodeError as exc:
         raise LinkConfigError(f"{path}: not valid TOML: {exc}") from exc
     table = document.get(TOML_TABLE, {})
@@ -334,7 +354,8 @@ def add_can_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--can-interface",
         metavar="NAME",
-        help=f"python-can interface: remote (default), virtual, socketcan, ... (env {ENV_INTERFACE})",
+        help="python-can interface: remote (default), virtual, socketcan, ... "
+        f"(env {ENV_INTERFACE})",
     )
     group.add_argument(
         "--can-channel",
@@ -351,11 +372,14 @@ def add_can_arguments(parser: argparse.ArgumentParser) -> None:
         "--can-allow-remote",
         action="store_true",
         default=None,
-        help=f"allow a hub URL with a non-loopback host or a host name (two hosts, compose; env {ENV_ALLOW_REMOTE}=1)",
+        help="allow a hub URL with a non-loopback host or a host name "
+        f"(two hosts, compose; env {ENV_ALLOW_REMOTE}=1)",
     )
 
 
-def config_from_args(args: argparse.Namespace, env: Mapping[str, str] | None = None) -> CanBusConfig:
+def config_from_args(
+    args: argparse.Namespace, env: Mapping[str, str] | None = None
+) -> CanBusConfig:
     """The bus configuration of a CLI that called :func:`add_can_arguments`."""
     return CanBusConfig.resolve(
         toml_path=getattr(args, "can_config", None),
@@ -398,8 +422,12 @@ def open_bus(config: CanBusConfig) -> can.BusABC:
                     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             return bus
         return can.Bus(**kwargs)
-    except Exception as exc:  # python-can and its plugins raise anything from OSError to AssertionError
-        raise CanBusError(f"cannot open CAN bus {config.description}: {_explain(config, exc)}") from exc
+    except (
+        Exception
+    ) as exc:  # python-can and its plugins raise anything from OSError to AssertionError
+        raise CanBusError(
+            f"cannot open CAN bus {config.description}: {_explain(config, exc)}"
+        ) from exc
 
 
 def shutdown_bus(bus: can.BusABC) -> None:

@@ -22,17 +22,24 @@ Domain code sees only the typed messages :class:`SteeringCommand`, :class:`Vehic
 received frame: it returns the typed message or a :class:`Rejection` with a reason, so
 receivers count rejections without paying for exceptions; :meth:`CanCodec.decode` is the
 raising form (:class:`~bridge.errors.CanMessageError`).
+
+The codec is table-driven: :data:`MESSAGES` declares each message once (frame id, DBC name,
+typed dataclass, checksum signal, and which field maps to which DBC signal with what
+conversion); the generic :meth:`CanCodec.encode` / :meth:`CanCodec.check` read that table and
+cantools does the bit packing. A new message is one :class:`MessageSpec` in the table plus its
+``BO_`` entry in the DBC; the codec refuses to build when the two disagree.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import functools
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final
+from typing import Any, ClassVar, Final, NamedTuple, Protocol
 
 import can
 import cantools
@@ -86,7 +93,8 @@ def crc8_sae_j1850(data: bytes | bytearray, initial: int = 0xFF) -> int:
 
 def frame_checksum(arbitration_id: int, data: bytes | bytearray) -> int:
     """The checksum byte of one of our frames: CRC over id (2 bytes LE) + payload bytes 1..7."""
-    return crc8_sae_j1850(bytes((arbitration_id & 0xFF, (arbitration_id >> 8) & 0xFF)) + data[1:])
+    id_bytes = bytes((arbitration_id & 0xFF, (arbitration_id >> 8) & 0xFF))
+    return crc8_sae_j1850(id_bytes + data[1:])
 
 
 # --------------------------------------------------------------------------- sequence numbers
@@ -145,6 +153,15 @@ class Node(enum.Enum):
     SIMULATOR = "simulator"
 
 
+class CanPayload(Protocol):
+    """A typed message: a frozen dataclass with a rolling ``counter``, declared in a table."""
+
+    __dataclass_fields__: ClassVar[dict[str, dataclasses.Field[Any]]]
+
+    @property
+    def counter(self) -> int: ...
+
+
 @dataclass(frozen=True)
 class SteeringCommand:
     """``STEERING_CMD``: the System-PC's answer to one video frame.
@@ -196,9 +213,6 @@ class Status:
     watchdog_trips: int = 0
     uptime_s: int = 0
     counter: int = 0
-
-
-CanPayload = SteeringCommand | VehicleState | Status
 
 
 class RejectReason(enum.Enum):
@@ -276,31 +290,275 @@ class CounterCheck:
         self.last = None
 
 
+# --------------------------------------------------------------------------- field <-> signal
+
+SignalValues = dict[str, int | float]  # physical values by DBC signal name, to cantools
+Decoded = Mapping[str, Any]  # the same from cantools (numbers only: decode_choices=False)
+
+
+@dataclass(frozen=True, slots=True)
+class Plain:
+    """Dataclass field ``attr`` carried unchanged as the integer DBC signal ``signal``.
+
+    The subclasses convert where field and signal differ. :meth:`put` writes a payload's signal
+    values (CanMessageError for a value the wire cannot carry); :meth:`take` reads a received
+    frame's field values, or returns a one-line detail when the contract forbids the value
+    (the frame is then rejected as out of range).
+    """
+
+    attr: str
+    signal: str
+
+    @property
+    def attrs(self) -> tuple[str, ...]:
+        return (self.attr,)
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.signal,)
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        out[self.signal] = int(getattr(payload, self.attr))
+
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None:
+        out[self.attr] = int(signals[self.signal])
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class Counter(Plain):
+    """The 4-bit rolling counter: taken modulo 16 on the wire."""
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        out[self.signal] = getattr(payload, self.attr) % COUNTER_MODULO
+
+
+@dataclass(frozen=True, slots=True)
+class SeqNumber(Plain):
+    """A sequence number >= 0, carried modulo ``modulo`` (its low bits)."""
+
+    modulo: int = FRAME_SEQ_MODULO
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        value = getattr(payload, self.attr)
+        if value < 0:
+            raise CanMessageError(f"{self.attr} must be >= 0, got {value}")
+        out[self.signal] = value % self.modulo
+
+
+@dataclass(frozen=True, slots=True)
+class Flag(Plain):
+    """A bool field as a one-bit signal."""
+
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None:
+        out[self.attr] = bool(int(signals[self.signal]))
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class Rounded(Plain):
+    """A finite float, rounded to ``digits`` decimals (the DBC factor) before cantools scales it;
+    the signal's DBC range is the range check (cantools' strict encode)."""
+
+    digits: int = 0
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        value = getattr(payload, self.attr)
+        if not math.isfinite(value):
+            raise CanMessageError(
+                f"{type(payload).__name__}.{self.attr} must be finite, got {value}"
+            )
+        out[self.signal] = round(value, self.digits)
+
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None:
+        out[self.attr] = float(signals[self.signal])
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class Saturating(Plain):
+    """A count clipped to 0 .. ``maximum`` on the wire, so a receiver reads "at least"."""
+
+    maximum: int = 255
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        out[self.signal] = max(0, min(int(getattr(payload, self.attr)), self.maximum))
+
+
+@dataclass(frozen=True, slots=True)
+class Choice(Plain):
+    """An :class:`enum.IntEnum` field; a received value outside the enum is out of range."""
+
+    enum_type: type[enum.IntEnum] = enum.IntEnum
+
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None:
+        raw = int(signals[self.signal])
+        try:
+            out[self.attr] = self.enum_type(raw)
+        except ValueError:
+            return f"{self.signal} {raw}"
+        return None
+
+
+@dataclass(frozen=True, slots=True)
+class SteeringRequest:
+    """``request`` and ``command_index`` of :class:`SteeringCommand`, one mapping as each checks
+    the other. Sent: u in [-1, 1] rounded to the DBC step, index 0..10 with its u within one
+    step, or 15 (none). Received: u within half a step of [-1, 1] (clamped); index 15 = none,
+    0..10 with u within 1.5 steps of the command's u (then exactly that u), 11..14 refused.
+    """
+
+    request_signal: str
+    index_signal: str
+
+    @property
+    def attrs(self) -> tuple[str, ...]:
+        return ("request", "command_index")
+
+    @property
+    def signals(self) -> tuple[str, ...]:
+        return (self.request_signal, self.index_signal)
+
+    def put(self, payload: Any, out: SignalValues) -> None:
+        request, index = payload.request, payload.command_index
+        if not math.isfinite(request) or abs(request) > 1.0:
+            raise CanMessageError(f"steering request must be in [-1, 1], got {request}")
+        if index is not None and not 0 <= index < NUM_COMMANDS:
+            raise CanMessageError(f"steering command index must be 0..10, got {index}")
+        if index is not None and abs(command_request(index) - request) > REQUEST_STEP:
+            raise CanMessageError(
+                f"steering request {request} does not match command index {index}"
+            )
+        out[self.index_signal] = NO_COMMAND_INDEX if index is None else index
+        out[self.request_signal] = round(request / REQUEST_STEP) * REQUEST_STEP
+
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None:
+        index = int(signals[self.index_signal])
+        request = float(signals[self.request_signal])
+        if abs(request) > 1.0 + REQUEST_STEP / 2:
+            return f"{self.request_signal} {request:.4f}"
+        request = max(-1.0, min(1.0, request))
+        if index == NO_COMMAND_INDEX:
+            out["command_index"] = None
+        elif index < NUM_COMMANDS:
+            if abs(command_request(index) - request) > REQUEST_STEP * 1.5:
+                return (
+                    f"{self.request_signal} {request:.4f} does not match "
+                    f"{self.index_signal} {index}"
+                )
+            out["command_index"] = index
+            request = command_request(index)
+        else:
+            return f"{self.index_signal} {index}"
+        out["request"] = request
+        return None
+
+
+class FieldMap(Protocol):
+    """A field-to-signal mapping of a :class:`MessageSpec`, as :class:`Plain` describes it."""
+
+    @property
+    def attrs(self) -> tuple[str, ...]: ...
+    @property
+    def signals(self) -> tuple[str, ...]: ...
+    def put(self, payload: Any, out: SignalValues) -> None: ...
+    def take(self, signals: Decoded, out: dict[str, Any]) -> str | None: ...
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """One CAN message, declared once: what the codec needs beside its DBC entry.
+
+    ``frame_id`` and ``name`` match the DBC's ``BO_`` line (DLC 8); ``checksum`` is the DBC
+    signal in byte 0 (the CRC the codec fills in); ``fields`` map every other signal to fields
+    of the dataclass ``payload``, in the order they are checked; ``fixed`` are fields the id
+    implies (a heartbeat's sender): matched on encode, filled in on decode.
+    """
+
+    frame_id: int
+    name: str
+    payload: type[Any]
+    checksum: str
+    fields: tuple[FieldMap, ...]
+    fixed: Mapping[str, Any] = field(default_factory=dict)
+
+
+def _heartbeat(frame_id: int, name: str, node: Node) -> MessageSpec:
+    """``SYSTEM_STATUS`` / ``SIM_STATUS``: one layout, the id says which node sent it."""
+    return MessageSpec(
+        frame_id,
+        name,
+        Status,
+        checksum="ST_CRC",
+        fields=(
+            Choice("state", "ST_NODE_STATE", NodeState),
+            Saturating("rejected_checksum", "ST_REJ_CHECKSUM", 255),
+            Saturating("rejected_counter", "ST_REJ_COUNTER", 255),
+            Saturating("rejected_other", "ST_REJ_OTHER", 255),
+            Saturating("watchdog_trips", "ST_WATCHDOG_TRIPS", 255),
+            Saturating("uptime_s", "ST_UPTIME", 65535),
+            Counter("counter", "ST_COUNTER"),
+        ),
+        fixed={"node": node},
+    )
+
+
+MESSAGES: Final[tuple[MessageSpec, ...]] = (
+    MessageSpec(
+        STEERING_CMD_ID,
+        "STEERING_CMD",
+        SteeringCommand,
+        checksum="STEER_CRC",
+        fields=(
+            SteeringRequest("STEER_REQUEST", "STEER_CMD_INDEX"),
+            SeqNumber("frame_seq", "STEER_FRAME_SEQ", FRAME_SEQ_MODULO),
+            Counter("counter", "STEER_COUNTER"),
+        ),
+    ),
+    MessageSpec(
+        VEHICLE_STATE_ID,
+        "VEHICLE_STATE",
+        VehicleState,
+        checksum="VS_CRC",
+        fields=(
+            Rounded("speed_mps", "VS_SPEED", digits=2),
+            Rounded("steer_angle_rad", "VS_STEER_ANGLE", digits=4),
+            SeqNumber("frame_seq", "VS_FRAME_SEQ", STATE_FRAME_SEQ_MODULO),
+            Flag("episode_reset", "VS_EPISODE_RESET"),
+            Flag("episode_done", "VS_EPISODE_DONE"),
+            Flag("eps_fault", "VS_EPS_FAULT"),
+            Counter("counter", "VS_COUNTER"),
+        ),
+    ),
+    _heartbeat(SYSTEM_STATUS_ID, "SYSTEM_STATUS", Node.SYSTEM),
+    _heartbeat(SIM_STATUS_ID, "SIM_STATUS", Node.SIMULATOR),
+)
+"""The messages of the steering link, the table :class:`CanCodec` is built from."""
+
+
 # --------------------------------------------------------------------------- codec
 
 
-def _saturate(value: int, maximum: int) -> int:
-    return max(0, min(int(value), maximum))
+class _Entry(NamedTuple):
+    """A :class:`MessageSpec` bound to its parsed DBC message, with its mappings' halves."""
 
-
-def _float(signals: Mapping[str, object], name: str) -> float:
-    value = signals[name]
-    if not isinstance(value, int | float):
-        raise TypeError(f"{name} decoded to {value!r}")
-    return float(value)
-
-
-def _int(signals: Mapping[str, object], name: str) -> int:
-    return int(_float(signals, name))
+    spec: MessageSpec
+    dbc: DbcMessage
+    puts: tuple[Callable[[Any, SignalValues], None], ...]
+    takes: tuple[Callable[[Decoded, dict[str, Any]], str | None], ...]
+    fixed: tuple[tuple[str, Any], ...]
 
 
 class CanCodec:
     """Encode typed messages to :class:`can.Message` and check/decode received frames.
 
-    Build it once (:func:`default_codec`); it holds the parsed DBC.
+    Build it once (:func:`default_codec`); it holds the parsed DBC and the message table, and
+    refuses a table that does not match the DBC (:class:`~bridge.errors.CanMessageError`).
     """
 
-    def __init__(self, dbc_path: Path | str = DBC_PATH) -> None:
+    def __init__(
+        self, dbc_path: Path | str = DBC_PATH, messages: tuple[MessageSpec, ...] = MESSAGES
+    ) -> None:
         try:
             db = cantools.database.load_file(str(dbc_path), strict=True)
         except Exception as exc:  # cantools raises several parse error types
@@ -308,25 +566,43 @@ class CanCodec:
         if not isinstance(db, Database):
             raise CanMessageError(f"{dbc_path} is not a CAN database")
         self.database: Database = db
-        self._steer = self._message(STEERING_CMD_ID, "STEERING_CMD")
-        self._state = self._message(VEHICLE_STATE_ID, "VEHICLE_STATE")
-        self._status = {
-            SYSTEM_STATUS_ID: self._message(SYSTEM_STATUS_ID, "SYSTEM_STATUS"),
-            SIM_STATUS_ID: self._message(SIM_STATUS_ID, "SIM_STATUS"),
-        }
-        self._by_id: dict[int, DbcMessage] = {
-            STEERING_CMD_ID: self._steer,
-            VEHICLE_STATE_ID: self._state,
-            **self._status,
-        }
+        self._by_id: dict[int, _Entry] = {}
+        self._by_type: dict[type, list[_Entry]] = {}
+        for spec in messages:
+            puts, takes = tuple(f.put for f in spec.fields), tuple(f.take for f in spec.fields)
+            entry = _Entry(spec, self._message(spec), puts, takes, tuple(spec.fixed.items()))
+            if spec.frame_id in self._by_id:
+                raise CanMessageError(f"message id 0x{spec.frame_id:X} declared twice")
+            same_type = self._by_type.setdefault(spec.payload, [])
+            if any(e.spec.fixed == spec.fixed for e in same_type):
+                raise CanMessageError(
+                    f"{spec.name}: {spec.payload.__name__} needs fixed fields to tell its ids apart"
+                )
+            self._by_id[spec.frame_id] = entry
+            same_type.append(entry)
 
-    def _message(self, frame_id: int, name: str) -> DbcMessage:
+    def _message(self, spec: MessageSpec) -> DbcMessage:
+        """The DBC message of ``spec``, checked against the declaration."""
+        frame_id, name = spec.frame_id, spec.name
         try:
             msg = self.database.get_message_by_frame_id(frame_id)
         except KeyError as exc:
             raise CanMessageError(f"DBC has no message with id 0x{frame_id:X} ({name})") from exc
         if msg.name != name or msg.length != FRAME_DLC:
             raise CanMessageError(f"DBC message 0x{frame_id:X} must be {name} with DLC 8")
+        mapped = sorted([spec.checksum, *(s for f in spec.fields for s in f.signals)])
+        in_dbc = sorted(s.name for s in msg.signals)
+        if mapped != in_dbc:
+            raise CanMessageError(f"{name}: the table maps signals {mapped}, the DBC has {in_dbc}")
+        crc = msg.get_signal_by_name(spec.checksum)
+        if (crc.start, crc.length, crc.byte_order, crc.is_signed) != (0, 8, "little_endian", False):
+            raise CanMessageError(f"{name}: checksum signal {spec.checksum} must be byte 0")
+        attrs = sorted([*(a for f in spec.fields for a in f.attrs), *spec.fixed])
+        declared = sorted(f.name for f in dataclasses.fields(spec.payload) if f.init)
+        if attrs != declared:
+            raise CanMessageError(
+                f"{name}: the table maps fields {attrs}, {spec.payload.__name__} has {declared}"
+            )
         return msg
 
     @property
@@ -334,10 +610,19 @@ class CanCodec:
         return frozenset(self._by_id)
 
     def name_of(self, arbitration_id: int) -> str:
-        msg = self._by_id.get(arbitration_id)
-        return msg.name if msg is not None else f"0x{arbitration_id:X}"
+        entry = self._by_id.get(arbitration_id)
+        return entry.spec.name if entry is not None else f"0x{arbitration_id:X}"
 
     # ------------------------------------------------------------------ encode
+
+    def _entry_for(self, payload: object) -> _Entry:
+        for entry in self._by_type.get(type(payload), ()):
+            for attr, value in entry.fixed:  # a plain loop: all() over a generator costs 1 us
+                if getattr(payload, attr) != value:
+                    break
+            else:
+                return entry
+        raise CanMessageError(f"no message in the table for {payload!r}")
 
     def encode(self, payload: CanPayload) -> can.Message:
         """Encode a typed message into a classic CAN frame with checksum.
@@ -345,78 +630,19 @@ class CanCodec:
         Raises CanMessageError for values the wire cannot carry (command index out of
         0..10, request outside [-1, 1] or inconsistent with the index, negative speed, ...).
         """
-        if isinstance(payload, SteeringCommand):
-            frame_id, signals = STEERING_CMD_ID, self._steer_signals(payload)
-        elif isinstance(payload, VehicleState):
-            frame_id, signals = VEHICLE_STATE_ID, self._state_signals(payload)
-        elif isinstance(payload, Status):
-            frame_id = SYSTEM_STATUS_ID if payload.node is Node.SYSTEM else SIM_STATUS_ID
-            signals = self._status_signals(payload)
-        else:  # pragma: no cover - guarded by the type checker
-            raise CanMessageError(f"cannot encode {type(payload).__name__}")
+        entry = self._entry_for(payload)
+        spec = entry.spec
+        signals: SignalValues = {spec.checksum: 0}
+        for put in entry.puts:
+            put(payload, signals)
         try:
-            data = bytearray(self._by_id[frame_id].encode(signals, strict=True))
+            data = bytearray(entry.dbc.encode(signals, strict=True))
         except Exception as exc:  # cantools EncodeError / ValueError on out-of-range values
-            raise CanMessageError(f"cannot encode {self.name_of(frame_id)}: {exc}") from exc
-        data[0] = frame_checksum(frame_id, data)
+            raise CanMessageError(f"cannot encode {spec.name}: {exc}") from exc
+        data[0] = frame_checksum(spec.frame_id, data)
         return can.Message(
-            arbitration_id=frame_id, data=data, is_extended_id=False, dlc=FRAME_DLC
+            arbitration_id=spec.frame_id, data=data, is_extended_id=False, dlc=FRAME_DLC
         )
-
-    @staticmethod
-    def _steer_signals(cmd: SteeringCommand) -> dict[str, int | float]:
-        if not math.isfinite(cmd.request) or abs(cmd.request) > 1.0:
-            raise CanMessageError(f"steering request must be in [-1, 1], got {cmd.request}")
-        if cmd.command_index is None:
-            index = NO_COMMAND_INDEX
-        else:
-            index = cmd.command_index
-            if not 0 <= index < NUM_COMMANDS:
-                raise CanMessageError(f"steering command index must be 0..10, got {index}")
-            if abs(command_request(index) - cmd.request) > REQUEST_STEP:
-                raise CanMessageError(
-                    f"steering request {cmd.request} does not match command index {index}"
-                )
-        if cmd.frame_seq < 0:
-            raise CanMessageError(f"frame_seq must be >= 0, got {cmd.frame_seq}")
-        return {
-            "STEER_CRC": 0,
-            "STEER_COUNTER": cmd.counter % COUNTER_MODULO,
-            "STEER_CMD_INDEX": index,
-            "STEER_REQUEST": round(cmd.request / REQUEST_STEP) * REQUEST_STEP,
-            "STEER_FRAME_SEQ": cmd.frame_seq % FRAME_SEQ_MODULO,
-        }
-
-    @staticmethod
-    def _state_signals(state: VehicleState) -> dict[str, int | float]:
-        for name, value in (("speed_mps", state.speed_mps), ("steer_angle_rad", state.steer_angle_rad)):
-            if not math.isfinite(value):
-                raise CanMessageError(f"VehicleState.{name} must be finite, got {value}")
-        if state.frame_seq < 0:
-            raise CanMessageError(f"frame_seq must be >= 0, got {state.frame_seq}")
-        return {
-            "VS_CRC": 0,
-            "VS_COUNTER": state.counter % COUNTER_MODULO,
-            "VS_EPISODE_RESET": int(state.episode_reset),
-            "VS_EPISODE_DONE": int(state.episode_done),
-            "VS_EPS_FAULT": int(state.eps_fault),
-            "VS_SPEED": round(state.speed_mps, 2),
-            "VS_STEER_ANGLE": round(state.steer_angle_rad, 4),
-            "VS_FRAME_SEQ": state.frame_seq % STATE_FRAME_SEQ_MODULO,
-        }
-
-    @staticmethod
-    def _status_signals(status: Status) -> dict[str, int | float]:
-        return {
-            "ST_CRC": 0,
-            "ST_COUNTER": status.counter % COUNTER_MODULO,
-            "ST_NODE_STATE": int(status.state),
-            "ST_REJ_CHECKSUM": _saturate(status.rejected_checksum, 255),
-            "ST_REJ_COUNTER": _saturate(status.rejected_counter, 255),
-            "ST_REJ_OTHER": _saturate(status.rejected_other, 255),
-            "ST_WATCHDOG_TRIPS": _saturate(status.watchdog_trips, 255),
-            "ST_UPTIME": _saturate(status.uptime_s, 65535),
-        }
 
     # ------------------------------------------------------------------ decode
 
@@ -424,34 +650,39 @@ class CanCodec:
         """Decode a received frame, or say why it is not one of ours. Never raises."""
         frame_id = frame.arbitration_id
         if frame.is_error_frame or frame.is_remote_frame or frame.is_extended_id or frame.is_fd:
-            return Rejection(RejectReason.BAD_FRAME, "error, remote, extended or FD frame", frame_id)
-        dbc_msg = self._by_id.get(frame_id)
-        if dbc_msg is None:
+            return Rejection(
+                RejectReason.BAD_FRAME, "error, remote, extended or FD frame", frame_id
+            )
+        entry = self._by_id.get(frame_id)
+        if entry is None:
             return Rejection(RejectReason.UNKNOWN_ID, f"unknown id 0x{frame_id:X}", frame_id)
+        spec = entry.spec
         data = bytes(frame.data)
         if frame.dlc != FRAME_DLC or len(data) != FRAME_DLC:
             return Rejection(
                 RejectReason.BAD_DLC,
-                f"{dbc_msg.name}: dlc {frame.dlc} with {len(data)} data bytes, expected 8",
+                f"{spec.name}: dlc {frame.dlc} with {len(data)} data bytes, expected 8",
                 frame_id,
             )
         expected = frame_checksum(frame_id, data)
         if data[0] != expected:
             return Rejection(
                 RejectReason.BAD_CHECKSUM,
-                f"{dbc_msg.name}: checksum 0x{data[0]:02X}, expected 0x{expected:02X}",
+                f"{spec.name}: checksum 0x{data[0]:02X}, expected 0x{expected:02X}",
                 frame_id,
             )
         try:
-            sig = dbc_msg.decode(data, decode_choices=False, scaling=True)
+            sig = entry.dbc.decode(data, decode_choices=False, scaling=True)
         except Exception as exc:  # cantools DecodeError: unreachable for DLC 8, kept as a net
-            return Rejection(RejectReason.BAD_DLC, f"{dbc_msg.name}: {exc}", frame_id)
+            return Rejection(RejectReason.BAD_DLC, f"{spec.name}: {exc}", frame_id)
         assert isinstance(sig, dict)
-        if frame_id == STEERING_CMD_ID:
-            return self._steer_from(sig, frame_id)
-        if frame_id == VEHICLE_STATE_ID:
-            return self._state_from(sig)
-        return self._status_from(sig, frame_id)
+        values: dict[str, Any] = dict(spec.fixed)
+        for take in entry.takes:
+            detail = take(sig, values)
+            if detail is not None:
+                return Rejection(RejectReason.OUT_OF_RANGE, detail, frame_id)
+        payload: CanPayload = spec.payload(**values)
+        return payload
 
     def decode(self, frame: can.Message) -> CanPayload:
         """Decode a received frame; raise CanMessageError naming the reason otherwise."""
@@ -459,64 +690,6 @@ class CanCodec:
         if isinstance(result, Rejection):
             raise CanMessageError(f"{result.reason.value}: {result.detail}")
         return result
-
-    @staticmethod
-    def _steer_from(sig: Mapping[str, object], frame_id: int) -> SteeringCommand | Rejection:
-        index = _int(sig, "STEER_CMD_INDEX")
-        request = _float(sig, "STEER_REQUEST")
-        if abs(request) > 1.0 + REQUEST_STEP / 2:
-            return Rejection(RejectReason.OUT_OF_RANGE, f"STEER_REQUEST {request:.4f}", frame_id)
-        request = max(-1.0, min(1.0, request))
-        command_index: int | None
-        if index == NO_COMMAND_INDEX:
-            command_index = None
-        elif index < NUM_COMMANDS:
-            if abs(command_request(index) - request) > REQUEST_STEP * 1.5:
-                return Rejection(
-                    RejectReason.OUT_OF_RANGE,
-                    f"STEER_REQUEST {request:.4f} does not match STEER_CMD_INDEX {index}",
-                    frame_id,
-                )
-            command_index = index
-            request = command_request(index)
-        else:
-            return Rejection(RejectReason.OUT_OF_RANGE, f"STEER_CMD_INDEX {index}", frame_id)
-        return SteeringCommand(
-            request=request,
-            frame_seq=_int(sig, "STEER_FRAME_SEQ"),
-            command_index=command_index,
-            counter=_int(sig, "STEER_COUNTER"),
-        )
-
-    @staticmethod
-    def _state_from(sig: Mapping[str, object]) -> VehicleState:
-        return VehicleState(
-            speed_mps=_float(sig, "VS_SPEED"),
-            steer_angle_rad=_float(sig, "VS_STEER_ANGLE"),
-            frame_seq=_int(sig, "VS_FRAME_SEQ"),
-            episode_reset=bool(_int(sig, "VS_EPISODE_RESET")),
-            episode_done=bool(_int(sig, "VS_EPISODE_DONE")),
-            eps_fault=bool(_int(sig, "VS_EPS_FAULT")),
-            counter=_int(sig, "VS_COUNTER"),
-        )
-
-    @staticmethod
-    def _status_from(sig: Mapping[str, object], frame_id: int) -> Status | Rejection:
-        raw_state = _int(sig, "ST_NODE_STATE")
-        try:
-            state = NodeState(raw_state)
-        except ValueError:
-            return Rejection(RejectReason.OUT_OF_RANGE, f"ST_NODE_STATE {raw_state}", frame_id)
-        return Status(
-            node=Node.SYSTEM if frame_id == SYSTEM_STATUS_ID else Node.SIMULATOR,
-            state=state,
-            rejected_checksum=_int(sig, "ST_REJ_CHECKSUM"),
-            rejected_counter=_int(sig, "ST_REJ_COUNTER"),
-            rejected_other=_int(sig, "ST_REJ_OTHER"),
-            watchdog_trips=_int(sig, "ST_WATCHDOG_TRIPS"),
-            uptime_s=_int(sig, "ST_UPTIME"),
-            counter=_int(sig, "ST_COUNTER"),
-        )
 
 
 @functools.cache

@@ -44,7 +44,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
-from typing import Any, Final
+from typing import Any, ClassVar, Final
 
 import can
 from can_remote import RemoteServer
@@ -53,6 +53,7 @@ from bridge.addresses import check_host
 from bridge.can_bus import DEFAULT_HUB_PORT, CanBusConfig, hub_url, open_bus
 from bridge.can_codec import CanCodec, Rejection, default_codec
 from bridge.errors import BridgeError, CanBusError, LinkConfigError
+from common.config import Config, setting
 from common.realtime import policy_name, priority_arg, request_fifo
 
 logger = logging.getLogger(__name__)
@@ -68,22 +69,25 @@ _CLOSE_WAIT_S: Final = 3.0
 
 
 @dataclass(frozen=True)
-class ConverterBoxConfig:
+class ConverterBoxConfig(Config):
     """``host``/``port``: where the hub listens (port 0 = any free port);
     ``log_path``: CAN log file (format by suffix) or None; ``socketcan``: a SocketCAN channel
     to bridge to, or None; ``allow_remote``: let ``host`` be a non-loopback address or a host
-    name (a compose network, two hosts); a wildcard address is refused always (`bridge.addresses`)."""
+    name (a compose network, two hosts); a wildcard address is refused always
+    (`bridge.addresses`)."""
+
+    section: ClassVar[str] = "converter_box"
+    error: ClassVar[type[Exception]] = LinkConfigError
 
     host: str = "127.0.0.1"
-    port: int = DEFAULT_HUB_PORT
+    port: int = setting(DEFAULT_HUB_PORT, ge=0, le=65535)
     log_path: Path | None = None
     socketcan: str | None = None
     allow_remote: bool = False
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "host", check_host(self.host, allow_remote=self.allow_remote, what="converter-box --host"))
-        if not 0 <= self.port <= 65535:
-            raise LinkConfigError(f"port: must be 0..65535, got {self.port}")
+    def check(self) -> None:
+        host = check_host(self.host, allow_remote=self.allow_remote, what="converter-box --host")
+        object.__setattr__(self, "host", host)
         if self.log_path is not None:
             suffixes = [s.lower() for s in self.log_path.suffixes]
             if suffixes and suffixes[-1] == ".gz":
@@ -133,7 +137,11 @@ class _Clients(list[Any]):
 
     def buses_open(self) -> int:
         with self._lock:
-            return sum(1 for p in self._by_socket.values() if not getattr(getattr(p, "bus", None), "_is_shutdown", True))
+            return sum(
+                1
+                for p in self._by_socket.values()
+                if not getattr(getattr(p, "bus", None), "_is_shutdown", True)
+            )
 
 
 class _HubServer(RemoteServer):
@@ -202,7 +210,10 @@ class _HubServer(RemoteServer):
                 bus.shutdown()
         if leaked:
             self.clients_released += 1
-            print(f"converter-box released a client that ended without closing: {client_address}", flush=True)
+            print(
+                f"converter-box released a client that ended without closing: {client_address}",
+                flush=True,
+            )
 
     def client_buses_open(self) -> int:
         """Hub-side buses of connected clients that are still open."""
@@ -375,7 +386,9 @@ class ConverterBox:
             try:
                 writer = can.Logger(self.config.log_path)
             except (OSError, ValueError, ImportError) as exc:
-                raise LinkConfigError(f"cannot open log file {self.config.log_path}: {exc}") from exc
+                raise LinkConfigError(
+                    f"cannot open log file {self.config.log_path}: {exc}"
+                ) from exc
         try:
             self._logger = _TrafficLogger(writer, self._codec)
             self._logger.start()
@@ -393,7 +406,9 @@ class ConverterBox:
                         f"port {self.config.port} on {self.config.host} is in use "
                         "(another converter box?); choose --port"
                     ) from exc
-                raise CanBusError(f"cannot listen on {self.config.host}:{self.config.port}: {exc}") from exc
+                raise CanBusError(
+                    f"cannot listen on {self.config.host}:{self.config.port}: {exc}"
+                ) from exc
         except BaseException:
             self._shutdown_parts()
             raise
@@ -486,8 +501,16 @@ def build_parser() -> argparse.ArgumentParser:
             "loopback, a traffic logger and an optional SocketCAN bridge."
         ),
     )
-    parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1; never a wildcard)")
-    parser.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host or a host name (compose network, two hosts)")
+    parser.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1; never a wildcard)",
+    )
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow a non-loopback --host or a host name (compose network, two hosts)",
+    )
     parser.add_argument(
         "--port",
         type=int,
@@ -508,7 +531,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--duration-s", type=float, metavar="S", help="stop by itself after S seconds"
     )
-    parser.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run the hub under SCHED_FIFO at this priority (needs root or CAP_SYS_NICE); 0 = default policy")
+    parser.add_argument(
+        "--rt-priority",
+        type=priority_arg,
+        default=0,
+        metavar="PRIO",
+        help="run the hub under SCHED_FIFO at this priority (needs root or CAP_SYS_NICE); "
+        "0 = default policy",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     parser.add_argument("-v", "--verbose", action="store_true", help="log connections (INFO)")
     parser.add_argument("--debug", action="store_true", help="debug logging and tracebacks")
@@ -526,7 +556,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"converter-box: warning: {rt_problem}", file=sys.stderr, flush=True)
     try:
         config = ConverterBoxConfig(
-            host=args.host, port=args.port, log_path=args.log, socketcan=args.socketcan, allow_remote=args.allow_remote
+            host=args.host,
+            port=args.port,
+            log_path=args.log,
+            socketcan=args.socketcan,
+            allow_remote=args.allow_remote,
         )
         if args.duration_s is not None and not args.duration_s > 0:
             raise LinkConfigError(f"--duration-s must be > 0, got {args.duration_s}")

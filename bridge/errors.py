@@ -36,4 +36,5 @@ class ZenohSessionError(BridgeError):
 
 
 class RunLogError(BridgeError):
-    """The rerun run log cannot be written, merged, verified or read back (bad path, damaged .rrd)."""
+    """The rerun run log cannot be written, merged, verified or read back (bad path, damaged
+    .rrd)."""

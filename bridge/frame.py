@@ -45,7 +45,7 @@ import cv2
 import numpy as np
 
 from bridge.errors import FrameError
-from bridge.noise import NoiseRecord
+from bridge.noise.record import NoiseRecord
 
 MAGIC = b"RLSF"
 VERSION = 1

@@ -49,7 +49,7 @@ import zenoh
 from bridge import keys, seqcode
 from bridge.errors import FrameError, FrameSourceError, LinkConfigError, RecordingError
 from bridge.frame import Frame, FrameFlags, FrameHeader, decode_frame, encode_jpeg
-from bridge.noise import NoiseRecord
+from bridge.noise.record import NoiseRecord
 from bridge.recording import KIND_VIDEO, Player, Recorder, is_recording
 from bridge.video import LinkStats, VideoSubscriber
 from bridge.zenoh_config import ZenohConfig, open_session, parse_endpoint
@@ -513,7 +513,9 @@ class RecordingFrameSource(FrameSource):
 
     name = "replay"
 
-    def __init__(self, path: str | Path, *, pace: bool = False, loop: bool = False, gray: bool = False) -> None:
+    def __init__(
+        self, path: str | Path, *, pace: bool = False, loop: bool = False, gray: bool = False
+    ) -> None:
         self.path = Path(path)
         self.gray = gray
         try:
@@ -555,7 +557,9 @@ class RecordingFrameSource(FrameSource):
                 continue
             self._counters.received += 1
             try:
-                frame = decode_frame(rec.payload, rec.header, recv_time_ns=rec.recv_time_ns, gray=self.gray)
+                frame = decode_frame(
+                    rec.payload, rec.header, recv_time_ns=rec.recv_time_ns, gray=self.gray
+                )
             except FrameError:
                 self._counters.corrupt += 1
                 continue
@@ -732,7 +736,10 @@ def open_frame_source(
         if not path:
             raise LinkConfigError(f"{url}: replay URL without a path")
         source = RecordingFrameSource(
-            path, pace=_bool_opt(opts, "pace", url, False), loop=_bool_opt(opts, "loop", url, False), gray=gray
+            path,
+            pace=_bool_opt(opts, "pace", url, False),
+            loop=_bool_opt(opts, "loop", url, False),
+            gray=gray,
         )
     else:
         raise LinkConfigError(

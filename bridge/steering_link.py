@@ -85,7 +85,9 @@ class _Endpoint:
         try:
             self._bus.send(frame)
         except Exception as exc:  # can.CanError, websocket closed, OSError
-            raise CanBusError(f"cannot send {self._codec.name_of(frame.arbitration_id)}: {exc}") from exc
+            raise CanBusError(
+                f"cannot send {self._codec.name_of(frame.arbitration_id)}: {exc}"
+            ) from exc
         self.frames_sent += 1
 
     def _recv(self, timeout_s: float) -> can.Message | None:
@@ -243,7 +245,9 @@ class VehicleStateReceiver(_Endpoint):
             check.accept(counter)
             self._counts["accepted"] += 1
             return True
-        self._reject(RejectReason.DUPLICATE if verdict is CounterVerdict.DUPLICATE else RejectReason.STALE)
+        self._reject(
+            RejectReason.DUPLICATE if verdict is CounterVerdict.DUPLICATE else RejectReason.STALE
+        )
         return False
 
     def _reject(self, reason: RejectReason) -> None:
@@ -258,7 +262,11 @@ class VehicleStateReceiver(_Endpoint):
     def stats(self) -> LinkStats:
         return LinkStats(
             lost=self._check.lost + self._status_check.lost,
-            **{f.name: self._counts[f.name] for f in dataclasses.fields(LinkStats) if f.name != "lost"},
+            **{
+                f.name: self._counts[f.name]
+                for f in dataclasses.fields(LinkStats)
+                if f.name != "lost"
+            },
         )
 
 

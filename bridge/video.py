@@ -11,50 +11,11 @@ Camera frames go out on ``rlsteer/<vehicle-id>/camera/jpeg`` with JPEG bytes as 
   counted. Nothing is silent: every arrival ends as exactly one of decoded, corrupt, dropped or
   still pending, so ``received == decoded + corrupt + dropped + pending`` always holds.
 
-Priority and express, chosen by measurement (``bench/video_link.py``, QoS sweep, 320x240
-``svideo``, two processes) on the shared 2-CPU development machine, whose load from other work
-(1.6-1.9) dominates the tails:
-
-* ``express=True``: at 25 fps the arrival latency p50 was 1342 us without express against
-  664-873 us with it in one run, and equal within noise (924 against 1037 us) in another. It
-  never hurt, and it sends a lone frame at once instead of holding it back for batching, which a
-  10-50 kB JPEG does not need.
-* priority ``DATA_HIGH``: DATA, DATA_HIGH, INTERACTIVE_HIGH and REAL_TIME never differed beyond
-  run-to-run noise on this uncontended link. DATA_HIGH puts frames ahead of telemetry (DATA) and
-  bulk data on a shared link, and leaves the interactive and real-time classes to control traffic.
-* no shared memory (`bridge.zenoh_config`): worse in both runs at the highest rate (latency p99
-  11.6 ms against 5.1 ms; p50 19.8 ms against 0.7 ms), no gain at 25 fps.
-
-Where the latency p99 at 25 fps comes from (issue 3 asks <= 3 ms; 4.27 and 7.1 ms measured).
-A per-stage probe (send -> receive callback -> reader wakes -> decoded; 320x240 ``svideo``, the
-publisher rendering, noising and encoding every frame live as ``bench/video_link.py`` does,
-250-500 frames a run) on the shared 2-CPU machine:
-
-* The link itself is well inside 3 ms. With both processes under SCHED_FIFO (``chrt -f 10``)
-  and a load of 3.8-4.9 from other work, send -> decoded was p50 1.16-1.40 ms, p99 1.55-2.19 ms
-  in four runs; its parts at p50: arrival 0.45-0.70 ms, callback -> reader 0.13-0.18 ms, JPEG
-  decoding 0.46-0.59 ms (0.24 ms when run back to back: at 25 fps the caches are cold).
-* The tail is CPU scheduling. Without real-time priority the same probe gave p99 4.2-5.2 ms at
-  a load of 0.5-1.0 and 24-28 ms at 4-5, and the slow frames are slow in *arrival* (3-4 ms):
-  the publisher starts the next frame's render + noise + encode right after ``put``, and with
-  two CPUs and other work the zenoh transmit and receive threads wait a scheduler slice for a
-  CPU. Pre-encoded frames (the publisher idle after ``put``) gave p99 1.9-2.0 ms at load 0.5;
-  a 3 ms pure-Python busy loop after ``put`` brought the tail back, sleeping 3 ms did not.
-* Not the cause: garbage collection (no collection near any of the slowest 2 % of frames, 5
-  collections in 250 frames); OpenCV's worker threads (``cv2.setNumThreads(1)`` in both
-  processes: the same tail); zenoh batching (``transport/link/tx/queue/batching/enabled =
-  false``: p99 4.5 ms against 4.2-4.6 ms with it, express frames skip the batching wait
-  anyway); the ``lowlatency`` transport (no better, and it writes on the caller's thread and
-  blocks instead of dropping: it breaks the DROP contract); the receive callback running on
-  zenoh's own thread (``Callback(..., indirect=False)``) instead of zenoh-python's default
-  hand-off to a Python thread (p99 1.55 and 2.19 ms against 1.79 and 1.76 ms under FIFO: no
-  difference, so the default stays, which never holds zenoh's network thread waiting for the
-  GIL while the reader runs Python code).
-
-So what helps is less CPU work on the publisher around the send (the noise model's cost was
-cut, `bridge.noise`) and, on a loaded machine, running both processes with real-time priority
-(``chrt -f``); ``bench/video_link.py`` measures 25 fps both ways and prints the load with
-every row.
+Priority ``DATA_HIGH`` and ``express=True``, without shared memory (`bridge.zenoh_config`):
+chosen by measurement (``bench/video_link.py``, its QoS sweep). At 25 fps the link itself stays
+well inside 3 ms; the latency tail on a loaded machine is CPU scheduling, which running both
+processes with real-time priority (``chrt -f``) removes. The figures behind both are in
+``docs/decisions.md``.
 """
 
 from __future__ import annotations
@@ -72,7 +33,7 @@ import zenoh
 from bridge import keys
 from bridge.errors import FrameError, ZenohSessionError
 from bridge.frame import DEFAULT_QUALITY, Frame, FrameFlags, decode_frame, encode_frame, peek_seq
-from bridge.noise import NoiseRecord
+from bridge.noise.record import NoiseRecord
 
 DEFAULT_PRIORITY = zenoh.Priority.DATA_HIGH
 DEFAULT_EXPRESS = True
@@ -232,7 +193,13 @@ class RawFrame:
 class VideoSubscriber:
     """Receives the camera key and keeps only the newest frame."""
 
-    def __init__(self, session: zenoh.Session, vehicle_id: str = keys.DEFAULT_VEHICLE_ID, *, gray: bool = False) -> None:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        vehicle_id: str = keys.DEFAULT_VEHICLE_ID,
+        *,
+        gray: bool = False,
+    ) -> None:
         self.key = keys.camera(vehicle_id)
         self.gray = gray
         """Decode frames to luma only (see `decode_frame`)."""
@@ -318,7 +285,9 @@ class VideoSubscriber:
             if raw is None:
                 return None
             try:
-                frame = decode_frame(raw.jpeg, raw.header, recv_time_ns=raw.recv_time_ns, gray=self.gray)
+                frame = decode_frame(
+                    raw.jpeg, raw.header, recv_time_ns=raw.recv_time_ns, gray=self.gray
+                )
             except FrameError:
                 self.count_corrupt()
                 continue

@@ -28,7 +28,8 @@ import numpy as np
 from bridge import keys, seqcode
 from bridge.errors import BridgeError
 from bridge.frame import FrameFlags, FrameHeader, encode_header, encode_jpeg
-from bridge.noise import PRESETS, AnalogLink, NoiseConfig
+from bridge.noise.config import PRESETS, NoiseConfig
+from bridge.noise.link import AnalogLink
 from bridge.recording import Recorder
 from bridge.sources import open_frame_source
 from bridge.video import VideoPublisher, parse_priority
@@ -39,7 +40,8 @@ SIM_PERIOD_S = 1.0 / 25.0
 
 
 def road_pattern(width: int, height: int, t: float) -> np.ndarray:
-    """A road-like BGR picture: sky, grass, a curving grey road with edge lines and moving dashes."""
+    """A road-like BGR picture: sky, grass, a curving grey road with edge lines and moving
+    dashes."""
     img = np.empty((height, width, 3), np.uint8)
     horizon = int(height * 0.4)
     img[:horizon] = (200, 165, 125)

@@ -1,10 +1,10 @@
 """The one zenoh configuration helper: every rlsteer process opens its session here.
 
-Why one place: the network rule of the project (`bridge/addresses.py`, README) is that traffic stays on loopback
-unless a user explicitly configures otherwise. Zenoh's defaults do the opposite of what we want
-for that: a peer scouts with UDP multicast, gossips about other peers, and listens on every
-interface (``tcp/[::]:0``). This module turns all of that off and only ever opens the explicit
-``tcp/HOST:PORT`` endpoints it is given:
+Why one place: the network rule of the project (`bridge/addresses.py`, README) is that traffic
+stays on loopback unless a user explicitly configures otherwise. Zenoh's defaults do the opposite
+of what we want for that: a peer scouts with UDP multicast, gossips about other peers, and listens
+on every interface (``tcp/[::]:0``). This module turns all of that off and only ever opens the
+explicit ``tcp/HOST:PORT`` endpoints it is given:
 
 * ``scouting/multicast/enabled = false`` and ``scouting/gossip/enabled = false``;
 * ``listen/endpoints`` and ``connect/endpoints`` are always written, so a connecting process has an
@@ -41,15 +41,16 @@ import json
 import re
 import socket
 import tomllib
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import zenoh
 
 from bridge.addresses import check_host, is_name, resolves_to_wildcard
 from bridge.errors import LinkConfigError, ZenohSessionError
+from common.config import Config, setting
 
 DEFAULT_PORT = 7447
 """Zenoh's customary port; the simulator side listens here unless configured otherwise."""
@@ -122,7 +123,9 @@ def check_names_resolve(config: ZenohConfig) -> None:
             if verdict is None and kind == "listen":
                 raise LinkConfigError(f"zenoh.listen {endpoint!r}: cannot resolve {named[0]!r}")
             if verdict:
-                raise LinkConfigError(f"zenoh.{kind} {endpoint!r}: {named[0]!r} resolves to a wildcard address")
+                raise LinkConfigError(
+                    f"zenoh.{kind} {endpoint!r}: {named[0]!r} resolves to a wildcard address"
+                )
 
 
 def _endpoint_tuple(value: Any, *, name: str, allow_remote: bool) -> tuple[str, ...]:
@@ -134,7 +137,7 @@ def _endpoint_tuple(value: Any, *, name: str, allow_remote: bool) -> tuple[str, 
 
 
 @dataclass(frozen=True)
-class ZenohConfig:
+class ZenohConfig(Config):
     """Where a session listens and what it connects to; everything else is fixed by the helper.
 
     Attributes:
@@ -145,22 +148,28 @@ class ZenohConfig:
         retry_period_init_ms: first retry delay of a connect endpoint that did not answer [ms].
         retry_period_max_ms: longest retry delay [ms]; bounds how long a restarted peer waits.
         shared_memory: let zenoh move large payloads through shared memory between processes of
-            one host. Off by default: in bench/video_link.py it brought no gain at 25 fps and was
-            worse at the highest rate in every run (latency p99 11.6 ms against 5.1 ms, p50
-            19.8 ms against 0.7 ms) for camera-sized JPEGs; nor does it cross containers.
+            one host. Off by default: it brings no gain for camera-sized JPEGs and does not cross
+            containers (docs/decisions.md, "zenoh shared memory").
     """
+
+    section: ClassVar[str] = "zenoh"
+    error: ClassVar[type[Exception]] = LinkConfigError
 
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    mode: str = "peer"
+    mode: str = setting("peer", choices=_MODES)
     allow_remote: bool = False
-    retry_period_init_ms: int = 100
-    retry_period_max_ms: int = 1000
+    retry_period_init_ms: int = setting(100, gt=0)
+    retry_period_max_ms: int = setting(1000, gt=0)
     shared_memory: bool = False
 
     def __post_init__(self) -> None:
-        if self.mode not in _MODES:
-            raise LinkConfigError(f"zenoh.mode: expected one of {_MODES}, got {self.mode!r}")
+        for name in ("listen", "connect"):  # one endpoint may be given as a plain string
+            if isinstance(getattr(self, name), str):
+                object.__setattr__(self, name, (getattr(self, name),))
+        super().__post_init__()
+
+    def check(self) -> None:
         for name in ("listen", "connect"):
             value = getattr(self, name)
             object.__setattr__(
@@ -169,13 +178,9 @@ class ZenohConfig:
         if not self.listen and not self.connect:
             raise LinkConfigError("zenoh: at least one listen or connect endpoint is required")
         if self.mode == "client" and self.listen:
-            raise LinkConfigError("zenoh.listen: a client session cannot listen")
-        for name in ("retry_period_init_ms", "retry_period_max_ms"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                raise LinkConfigError(f"zenoh.{name}: expected a positive integer, got {value!r}")
+            raise self.invalid("listen", "a client session cannot listen")
         if self.retry_period_max_ms < self.retry_period_init_ms:
-            raise LinkConfigError("zenoh.retry_period_max_ms must be >= retry_period_init_ms")
+            raise self.invalid("retry_period_max_ms", "must be >= retry_period_init_ms")
 
     # ----------------------------------------------------------------------------- constructors
     @classmethod
@@ -189,24 +194,6 @@ class ZenohConfig:
     ) -> ZenohConfig:
         """A session that connects to ``tcp/HOST:PORT`` with an empty listen list."""
         return cls(connect=(f"tcp/{host}:{port}",), **kw)
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> ZenohConfig:
-        """Build from a mapping (a parsed TOML ``[zenoh]`` table); unknown keys are errors."""
-        if not isinstance(mapping, Mapping):
-            raise LinkConfigError(f"zenoh: expected a table, got {type(mapping).__name__}")
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(mapping) - set(known))
-        if unknown:
-            raise LinkConfigError(f"zenoh: unknown field(s) {unknown}; known: {sorted(known)}")
-        kwargs: dict[str, Any] = {}
-        for key, value in mapping.items():
-            if key in ("allow_remote", "shared_memory") and not isinstance(value, bool):
-                raise LinkConfigError(f"zenoh.{key}: expected true/false, got {value!r}")
-            if key == "mode" and not isinstance(value, str):
-                raise LinkConfigError(f"zenoh.mode: expected a string, got {value!r}")
-            kwargs[key] = value
-        return cls(**kwargs)
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str = "zenoh") -> ZenohConfig:
@@ -321,7 +308,9 @@ def open_session(config: ZenohConfig | None = None) -> zenoh.Session:
     try:
         return zenoh.open(cfg.to_zenoh())
     except zenoh.ZError as exc:
-        first_line = _without_source_paths(str(exc).splitlines()[0]) if str(exc) else type(exc).__name__
+        first_line = (
+            _without_source_paths(str(exc).splitlines()[0]) if str(exc) else type(exc).__name__
+        )
         raise ZenohSessionError(
             f"cannot open zenoh session ({cfg.describe()}): {first_line}"
         ) from exc

@@ -8,7 +8,8 @@ deep inside the first code that uses it. The loaders of all three packages use i
 kind reads the same everywhere; each loader prefixes the file and raises its own error class.
 
 Rules (strict, as TOML is typed): a ``bool`` field takes only ``true``/``false`` (never ``"no"``
-or 1); an ``int`` field an integer (not a boolean); a ``float`` field an integer or a float, and
+or 1); an ``int`` field an integer (not a boolean; numpy's integers count, as code passes them);
+a ``float`` field an integer or a float, and
 only a finite one (``inf``/``nan`` would slip past every range check); a ``str`` field a string;
 ``X | None`` what X takes; ``tuple[X, ...]``/``list[X]`` an array of X; a nested config
 dataclass a table, checked field by field. Unknown keys are left to the loaders (they list the
@@ -20,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import types
 import typing
 from collections.abc import Mapping
@@ -51,7 +53,8 @@ def value_problem(value: Any, kind: Any) -> str | None:
 
 
 def named_problem(value: Any, kind: Any, name: str) -> tuple[str, str] | None:
-    """Like `value_problem`, with the name of the wrong part: ``points_m[2][0]``, ``acsd.quantise``."""
+    """Like `value_problem`, with the name of the wrong part: ``points_m[2][0]``,
+    ``acsd.quantise``."""
     return _problem(value, kind, name)
 
 
@@ -84,7 +87,11 @@ def _problem(value: Any, kind: Any, name: str) -> tuple[str, str] | None:
         args = typing.get_args(kind)
         if not isinstance(value, list | tuple):
             return name, f"expected an array, got {shown(value)}"
-        element = args[0] if args and (origin is list or (len(args) == 2 and args[1] is Ellipsis)) else None
+        element = (
+            args[0]
+            if args and (origin is list or (len(args) == 2 and args[1] is Ellipsis))
+            else None
+        )
         if element is not None:
             for i, item in enumerate(value):
                 problem = _problem(item, element, f"{name}[{i}]")
@@ -92,14 +99,18 @@ def _problem(value: Any, kind: Any, name: str) -> tuple[str, str] | None:
                     return problem
         return None
     if kind is bool:
-        return None if isinstance(value, bool) else (name, f"expected true or false, got {shown(value)}")
+        return (
+            None
+            if isinstance(value, bool)
+            else (name, f"expected true or false, got {shown(value)}")
+        )
     if kind is int:
-        if isinstance(value, int) and not isinstance(value, bool):
+        if isinstance(value, numbers.Integral) and not isinstance(value, bool):
             return None
         return name, f"expected an integer, got {shown(value)}"
     if kind is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            if isinstance(value, int) or math.isfinite(value):
+        if isinstance(value, numbers.Real) and not isinstance(value, bool):
+            if isinstance(value, numbers.Integral) or math.isfinite(value):
                 return None
             return name, f"expected a finite number, got {value}"
         return name, f"expected a number, got {shown(value)}"
@@ -113,7 +124,9 @@ def _problem(value: Any, kind: Any, name: str) -> tuple[str, str] | None:
             return None
         return (f"{name}.{problem[0]}" if name else problem[0]), problem[1]
     if kind in (dict, Mapping) or origin in (dict, Mapping):
-        return None if isinstance(value, Mapping) else (name, f"expected a table, got {shown(value)}")
+        return (
+            None if isinstance(value, Mapping) else (name, f"expected a table, got {shown(value)}")
+        )
     return None
 
 

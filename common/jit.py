@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -24,7 +24,9 @@ _DEFAULTS: dict[str, Any] = {"cache": True, "nogil": True}
 process's link threads (zenoh, CAN) keep running while a kernel works."""
 
 
-def kernel(signature: str | None = None, *, reference: Callable[..., Any], **options: Any) -> Callable[[F], F]:
+def kernel(
+    signature: str | None = None, *, reference: Callable[..., Any], **options: Any
+) -> Callable[[F], F]:
     """Decorator: the function compiled by numba (``signature`` eagerly, at import), or
     ``reference`` itself when `NO_JIT` is set.
 
@@ -38,9 +40,9 @@ def kernel(signature: str | None = None, *, reference: Callable[..., Any], **opt
         from numba import njit
 
         opts = {**_DEFAULTS, **options}
-        compiled = njit(signature, **opts)(fn) if signature is not None else njit(**opts)(fn)
+        compiled: Any = njit(signature, **opts)(fn) if signature is not None else njit(**opts)(fn)
         compiled.reference = reference
-        return compiled  # type: ignore[no-any-return]
+        return cast(F, compiled)
 
     return wrap
 
@@ -54,7 +56,7 @@ def helper(**options: Any) -> Callable[[F], F]:
             return fn
         from numba import njit
 
-        return njit(**{**_DEFAULTS, "inline": "always", **options})(fn)  # type: ignore[no-any-return]
+        return cast(F, njit(**{**_DEFAULTS, "inline": "always", **options})(fn))
 
     return wrap
 

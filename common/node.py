@@ -34,7 +34,9 @@ def request_scheduling(name: str, priority: int) -> None:
         print(f"{name}: warning: {problem}", file=sys.stderr, flush=True)
 
 
-def run_node(node: Node, runlog: _Closeable | None, *, line: Callable[[dict[str, Any]], str], json_out: bool) -> int:
+def run_node(
+    node: Node, runlog: _Closeable | None, *, line: Callable[[dict[str, Any]], str], json_out: bool
+) -> int:
     """Run ``node`` to its end (or a signal), close ``runlog``, print the summary; returns 0."""
     signal.signal(signal.SIGTERM, node.request_stop)
     signal.signal(signal.SIGINT, node.request_stop)

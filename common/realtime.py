@@ -54,7 +54,10 @@ def request_fifo(priority: int) -> str | None:
             "running under the default policy"
         )
     except OSError as exc:
-        return f"SCHED_FIFO priority {priority} refused: {exc.strerror}; running under the default policy"
+        return (
+            f"SCHED_FIFO priority {priority} refused: {exc.strerror}; "
+            "running under the default policy"
+        )
     return None
 
 

@@ -7,4 +7,6 @@ moves the vehicle by the steering command it receives, like the paper's Simulato
 import gymnasium as _gym
 
 if "rlsteer/Road-v0" not in _gym.registry:
-    _gym.register(id="rlsteer/Road-v0", entry_point="simulator_pc.env:RoadEnv", max_episode_steps=5000)
+    _gym.register(
+        id="rlsteer/Road-v0", entry_point="simulator_pc.env:RoadEnv", max_episode_steps=5000
+    )

@@ -22,7 +22,9 @@ class PurePursuit:
     lookahead_s: float = 0.6
     min_lookahead_m: float = 5.0
 
-    def steer_rad(self, road: Road, vehicle: VehicleParams, state: VehicleState, s_m: float) -> float:
+    def steer_rad(
+        self, road: Road, vehicle: VehicleParams, state: VehicleState, s_m: float
+    ) -> float:
         ld = max(self.min_lookahead_m, self.lookahead_s * state.speed_mps)
         tx, ty = road.to_world(s_m + ld, 0.0)
         dx, dy = float(tx) - state.x_m, float(ty) - state.y_m

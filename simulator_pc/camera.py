@@ -31,14 +31,15 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from simulator_pc.camera_kernels import front_polygons
+from common.config import Config, setting
+from simulator_pc.camera_kernels import FrontVertices, FrontView, RoadTable, front_polygons
 from simulator_pc.errors import CameraConfigError
 from simulator_pc.road import Road
 
@@ -69,41 +70,32 @@ class Palette:
 
 
 @dataclass(frozen=True)
-class CameraConfig:
+class CameraConfig(Config):
     """Camera intrinsics and mounting. Default 320x240; up to PAL 768x576."""
 
-    width_px: int = 320
-    height_px: int = 240
-    hfov_deg: float = 70.0
-    height_m: float = 1.3
-    pitch_deg: float = 8.0
+    section: ClassVar[str] = "camera"
+    error: ClassVar[type[Exception]] = CameraConfigError
+
+    width_px: int = setting(320, ge=32, le=768)
+    height_px: int = setting(240, ge=24, le=576)
+    hfov_deg: float = setting(70.0, ge=10.0, le=150.0)
+    height_m: float = setting(1.3, ge=0.2, le=6.0)
+    pitch_deg: float = setting(8.0, ge=-10.0, le=60.0)
     """Downward pitch of the optical axis [deg]."""
     forward_m: float = 1.5
     """Mounting position ahead of the rear axle [m]."""
     lateral_m: float = 0.0
     """Mounting position to the left of the vehicle centre line [m]."""
-    color: str = "bgr"
+    color: str = setting("bgr", choices=("bgr", "gray"))
     """"bgr" (H x W x 3) or "gray" (H x W)."""
-    view_distance_m: float = 60.0
-    palette: Palette = field(default_factory=Palette)
+    view_distance_m: float = setting(60.0, ge=10.0, le=500.0)
+    palette: Palette = setting(factory=Palette)
 
-    def __post_init__(self) -> None:
-        if not (32 <= self.width_px <= 768 and 24 <= self.height_px <= 576):
-            raise CameraConfigError(
-                f"image size must be within 32x24 .. 768x576 (PAL), got {self.width_px}x{self.height_px}"
-            )
-        if not (10.0 <= self.hfov_deg <= 150.0):
-            raise CameraConfigError(f"hfov_deg must be in [10, 150], got {self.hfov_deg}")
-        if not (0.2 <= self.height_m <= 6.0):
-            raise CameraConfigError(f"height_m must be in [0.2, 6], got {self.height_m}")
-        if not (-10.0 <= self.pitch_deg <= 60.0):
-            raise CameraConfigError(f"pitch_deg must be in [-10, 60], got {self.pitch_deg}")
-        if self.color not in ("bgr", "gray"):
-            raise CameraConfigError(f"color must be 'bgr' or 'gray', got {self.color!r}")
-        if not (10.0 <= self.view_distance_m <= 500.0):
-            raise CameraConfigError(f"view_distance_m must be in [10, 500], got {self.view_distance_m}")
+    def check(self) -> None:
         if self.horizon_v_px >= self.height_px:
-            raise CameraConfigError("the camera sees no ground: pitch it down or widen the view")
+            raise self.invalid(
+                "pitch_deg", "the camera sees no ground: pitch it down or widen the view"
+            )
 
     @property
     def focal_px(self) -> float:
@@ -223,9 +215,11 @@ class Camera:
         self._offsets_list = self._offsets.tolist()
         pal = c.palette
         if c.color == "gray":
+
             def luma(bgr: tuple[int, int, int]) -> tuple[int, int, int]:
                 g = int(round(0.114 * bgr[0] + 0.587 * bgr[1] + 0.299 * bgr[2]))
                 return (g, g, g)
+
             self._colors = {k: luma(getattr(pal, k)) for k in ("sky", "grass", "asphalt", "mark")}
         else:
             self._colors = {k: getattr(pal, k) for k in ("sky", "grass", "asphalt", "mark")}
@@ -247,12 +241,16 @@ class Camera:
             # colour rows are copied from templates: a broadcast 3-value fill is far slower
             self._sky_value = np.empty((self._horizon_row, c.width_px, 3), dtype=np.uint8)
             self._sky_value[:] = self._colors["sky"]
-            self._grass_value = np.empty((c.height_px - self._horizon_row, c.width_px, 3), dtype=np.uint8)
+            self._grass_value = np.empty(
+                (c.height_px - self._horizon_row, c.width_px, 3), dtype=np.uint8
+            )
             self._grass_value[:] = self._colors["grass"]
         self._code_asphalt = codes["asphalt"]
         self._code_mark = codes["mark"]
         self._ground = np.full(
-            ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS), codes["grass"], dtype=np.uint8
+            ((c.height_px - self._horizon_row) * _SS, c.width_px * _SS),
+            codes["grass"],
+            dtype=np.uint8,
         )
         # Scratch images reused by every render (only the returned frame is new): fresh large
         # arrays each frame cost page faults that outweigh the drawing at 640x480.
@@ -265,7 +263,9 @@ class Camera:
         # the picture. The in-front path aims at the middle of that band and accepts start
         # points up to 0.1 m short of the bottom edge (pixels more than the erosion moves them).
         near_fwd = (_NEAR_M - c.height_m * self._sp) / self._cp
-        bottom = float(self.ground_point_of_pixel(np.array([c.cx_px]), np.array([float(c.height_px)]))[0][0])
+        bottom = float(
+            self.ground_point_of_pixel(np.array([c.cx_px]), np.array([float(c.height_px)]))[0][0]
+        )
         self._front_fwd_m: float | None = None
         self._front_max_z = 0.0
         if np.isfinite(bottom) and bottom - 0.1 > near_fwd + 0.5:
@@ -307,12 +307,17 @@ class Camera:
         """World position and yaw of the camera for a vehicle pose."""
         c = self.config
         cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
-        return (x_m + c.forward_m * cy - c.lateral_m * sy, y_m + c.forward_m * sy + c.lateral_m * cy, yaw_rad)
+        return (
+            x_m + c.forward_m * cy - c.lateral_m * sy,
+            y_m + c.forward_m * sy + c.lateral_m * cy,
+            yaw_rad,
+        )
 
     def world_to_camera(
         self, wx: FloatArray, wy: FloatArray, pose: tuple[float, float, float]
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Ground points (z = 0) in world coordinates -> camera coordinates (X right, Y down, Z fwd)."""
+        """Ground points (z = 0) in world coordinates -> camera coordinates (X right, Y down,
+        Z fwd)."""
         px, py, yaw = pose
         dx, dy = wx - px, wy - py
         cy, sy = math.cos(yaw), math.sin(yaw)
@@ -323,7 +328,9 @@ class Camera:
         yc = -fwd * self._sp + h * self._cp
         return -left, yc, zc
 
-    def project(self, xc: FloatArray, yc: FloatArray, zc: FloatArray) -> tuple[FloatArray, FloatArray]:
+    def project(
+        self, xc: FloatArray, yc: FloatArray, zc: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
         c = self.config
         return c.cx_px + self._f * xc / zc, c.cy_px + self._f * yc / zc
 
@@ -343,16 +350,30 @@ class Camera:
         return fwd, left
 
     # -- polygons ---------------------------------------------------------------------------
-    def _clip_layout(self, n: int, k: int, m: int, d_pairs: tuple[tuple[float, float], ...]) -> _ClipLayout:
+    def _clip_layout(
+        self, n: int, k: int, m: int, d_pairs: tuple[tuple[float, float], ...]
+    ) -> _ClipLayout:
         """Vertex layout of the clipping path (cached: it changes only with the window size)."""
         key = ("clip", n, k, m, d_pairs)
         cached = self._layouts.get(key)
         if isinstance(cached, _ClipLayout):
             return cached
-        si, dd, prv, nxt, partner, ring_nxt, ends, esign, starts = [], [], [], [], [], [], [], [], []
+        si, dd, prv, nxt, partner, ring_nxt, ends, esign, starts = (
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+            [],
+        )
         v0 = 0
         for r in range(3 + k):
-            length, first, (da, db) = (n, 0, d_pairs[r]) if r < 3 else (m, n + (r - 3) * m, d_pairs[3])
+            length, first, (da, db) = (
+                (n, 0, d_pairs[r]) if r < 3 else (m, n + (r - 3) * m, d_pairs[3])
+            )
             j = np.arange(length)
             si.append(np.concatenate([first + j, first + j[::-1]]))
             dd.append(np.repeat([da, db], length))
@@ -368,8 +389,14 @@ class Camera:
             v0 += 2 * length
         cat = np.concatenate
         layout = _ClipLayout(
-            station=cat(si), d_m=cat(dd).astype(np.float64), prv=cat(prv), nxt=cat(nxt),
-            partner=cat(partner), ring_next=cat(ring_nxt), ends=cat(ends), end_sign=cat(esign),
+            station=cat(si),
+            d_m=cat(dd).astype(np.float64),
+            prv=cat(prv),
+            nxt=cat(nxt),
+            partner=cat(partner),
+            ring_next=cat(ring_nxt),
+            ends=cat(ends),
+            end_sign=cat(esign),
             starts=np.array(starts + [v0]),
         )
         self._cache_layout(key, layout)
@@ -413,9 +440,11 @@ class Camera:
             if i % 2 == 1:
                 starts.append(len(real))
         layout = _FrontLayout(
-            station=np.array(station, dtype=np.intp), d_m=np.array(dvals, dtype=np.float64),
+            station=np.array(station, dtype=np.intp),
+            d_m=np.array(dvals, dtype=np.float64),
             end_sign=np.array(sign, dtype=np.float64),
-            real=np.array(real, dtype=np.intp), first=np.array(first, dtype=np.intp),
+            real=np.array(real, dtype=np.intp),
+            first=np.array(first, dtype=np.intp),
             starts=np.array(starts, dtype=np.intp),
         )
         self._cache_layout(key, layout)
@@ -426,7 +455,9 @@ class Camera:
             self._layouts.clear()
         self._layouts[key] = layout
 
-    def _polygons_clipped(self, lay: _ClipLayout, xyz: FloatArray) -> list[NDArray[np.int32] | None]:
+    def _polygons_clipped(
+        self, lay: _ClipLayout, xyz: FloatArray
+    ) -> list[NDArray[np.int32] | None]:
         """Erode, clip against the near plane, project and convert the rings to fixed point.
 
         The general path, for any pose; ``xyz`` are the vertices in fill coordinates (see
@@ -583,7 +614,9 @@ class Camera:
             h = road.half_width_m
             left, centre, right = road.marks
             self._sides = (
-                h, -h, left.left_edge_d_m, left.right_edge_d_m, right.left_edge_d_m, right.right_edge_d_m,
+                h, -h,
+                left.left_edge_d_m, left.right_edge_d_m,
+                right.left_edge_d_m, right.right_edge_d_m,
                 centre.left_edge_d_m, centre.right_edge_d_m,
             )  # fmt: skip
             self._sides_road = road
@@ -623,12 +656,14 @@ class Camera:
             self._xyz_buf = np.empty((2 * nv, 3))
             self._uv_buf = np.empty((2 * nv, 2))
         pts = np.empty((len(lay.real), 2), dtype=np.int32)
+        table = RoadTable(road.centreline_table, road.centreline_steps, 1.0 / road.ds_m,
+                          float(road.length_m), bool(road.closed))  # fmt: skip
+        vertices = FrontVertices(lay.station, lay.d_m, lay.end_sign, lay.real, lay.first)
+        view = FrontView(float(px), float(py), float(yaw), self._ground_to_fill, self._fill_const,
+                         _ERODE_FIX, float(self._lim_fix))  # fmt: skip
         z_min, z_first = front_polygons(
-            stations, road.centreline_table, road.centreline_steps, 1.0 / road.ds_m, road.length_m,
-            road.closed, lay.station, lay.d_m, lay.end_sign, lay.real, lay.first,
-            px, py, yaw, self._ground_to_fill, self._fill_const, _ERODE_FIX, self._lim_fix, self._xyz_buf,
-            self._uv_buf, pts,
-        )  # fmt: skip
+            stations, table, vertices, view, self._xyz_buf, self._uv_buf, pts
+        )
         if z_min < _NEAR_M or z_first > self._front_max_z:
             return None
         b = lay.starts.tolist()
@@ -651,8 +686,10 @@ class Camera:
         h = road.half_width_m
         left, centre, right = road.marks
         pairs = (
-            (h, -h), (left.left_edge_d_m, left.right_edge_d_m),
-            (right.left_edge_d_m, right.right_edge_d_m), (centre.left_edge_d_m, centre.right_edge_d_m),
+            (h, -h),
+            (left.left_edge_d_m, left.right_edge_d_m),
+            (right.left_edge_d_m, right.right_edge_d_m),
+            (centre.left_edge_d_m, centre.right_edge_d_m),
         )
         lay = self._clip_layout(n, len(dashes), m, pairs)
         if dashes:
@@ -689,7 +726,9 @@ class Camera:
         bgra = cv2.LUT(q, self._lut, dst=self._bgra_buf).view(np.uint8).reshape(size[1], size[0], 4)
         cv2.cvtColor(bgra, cv2.COLOR_BGRA2BGR, dst=out[hr:])
 
-    def ground_truth(self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None) -> MarkTruth:
+    def ground_truth(
+        self, road: Road, x_m: float, y_m: float, yaw_rad: float, s_hint: float | None = None
+    ) -> MarkTruth:
         """Where each mark's edges appear on the centre line of every image row."""
         c = self.config
         pose = self.camera_pose(x_m, y_m, yaw_rad)

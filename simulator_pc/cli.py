@@ -50,7 +50,9 @@ def render_course(
     out.parent.mkdir(parents=True, exist_ok=True)
     writer = cv2.VideoWriter(str(out), cv2.VideoWriter.fourcc(*fourcc), fps, (width, height))
     if not writer.isOpened():
-        raise SimulatorError(f"{out}: cannot open a video writer for this file type (use .mp4 or .avi)")
+        raise SimulatorError(
+            f"{out}: cannot open a video writer for this file type (use .mp4 or .avi)"
+        )
     offsets = []
     t0 = time.perf_counter()
     try:
@@ -84,7 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="drive a course with the baseline and write the camera video")
-    r.add_argument("--track", default="gentle", help=f"built-in ({', '.join(BUILTIN_TRACKS)}) or a track file")
+    r.add_argument(
+        "--track", default="gentle", help=f"built-in ({', '.join(BUILTIN_TRACKS)}) or a track file"
+    )
     r.add_argument("--vehicle", default="compact", choices=sorted(PRESETS))
     r.add_argument("--out", type=Path, required=True, help="output video (.mp4 or .avi)")
     r.add_argument("--steps", type=int, default=None, help="frames to render (default: one lap)")
@@ -104,12 +108,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "render":
             summary = render_course(
-                args.track, args.vehicle, args.out, steps=args.steps, width=args.width,
-                height=args.height, progress=not args.no_progress and sys.stderr.isatty(),
+                args.track,
+                args.vehicle,
+                args.out,
+                steps=args.steps,
+                width=args.width,
+                height=args.height,
+                progress=not args.no_progress and sys.stderr.isatty(),
             )
             print(
-                f"rendered {summary['frames']} frames of {summary['track']} with the {summary['vehicle']} "
-                f"(baseline): mean |d| {summary['mean_abs_lateral_offset_m']:.3f} m -> {summary['out']}"
+                f"rendered {summary['frames']} frames of {summary['track']} "
+                f"with the {summary['vehicle']} (baseline): "
+                f"mean |d| {summary['mean_abs_lateral_offset_m']:.3f} m -> {summary['out']}"
             )
             if args.json:
                 print(json.dumps(summary))

@@ -57,7 +57,9 @@ class RoadEnv(gym.Env[np.ndarray, np.int64]):
         params = vehicle if isinstance(vehicle, VehicleParams) else vehicle_preset(vehicle)
         self.sim = Simulation(road, params, _build(CameraConfig, camera), _build(SimConfig, sim))
         self.render_mode = render_mode
-        self.observation_space = spaces.Box(0, 255, shape=self.sim.camera.config.shape, dtype=np.uint8)
+        self.observation_space = spaces.Box(
+            0, 255, shape=self.sim.camera.config.shape, dtype=np.uint8
+        )
         self.action_space = spaces.Discrete(N_COMMANDS)
         self._last_obs: np.ndarray | None = None
 
@@ -76,7 +78,9 @@ class RoadEnv(gym.Env[np.ndarray, np.int64]):
         info.pop("episode")  # a counter across resets: seeded resets must give equal infos
         return info
 
-    def step(self, action: np.int64 | int) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: np.int64 | int
+    ) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         a = int(action)
         if not 0 <= a < N_COMMANDS:  # action_space.contains, without its ~10 us of numpy checks
             raise ValueError(f"action must be in 0..{N_COMMANDS - 1}, got {action!r}")

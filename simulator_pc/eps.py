@@ -1,6 +1,7 @@
 """The simulator's electric power steering (EPS): the safety end of the CAN steering link.
 
-Like a real EPS it trusts nothing it receives (the wire contract of `bridge/can_codec.py` and `bridge/rlsteer.dbc`):
+Like a real EPS it trusts nothing it receives (the wire contract of `bridge/can_codec.py` and
+`bridge/rlsteer.dbc`):
 
 * a frame must decode (known id, DLC 8, good CRC-8 checksum, values in range: see
   ``bridge/can_codec.py``); otherwise it is rejected and counted by reason;

@@ -29,17 +29,17 @@ import threading
 import time
 import tomllib
 from collections import deque
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, fields
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 if TYPE_CHECKING:
-    from bridge.runlog import RunLog
+    from bridge.runlog.log import RunLog
 
-from common.config_fields import field_types, shown, value_problem
+from common.config import Config, setting
 from common.node import request_scheduling, run_node
 from common.realtime import priority_arg
 from simulator_pc.errors import ConfigError
@@ -51,142 +51,100 @@ CAN_WAIT_S = 0.005
 """Real-time mode: the CAN thread's longest wait for a frame [s]; the EPS watchdog (100 ms)
 is evaluated at least this often when no frame comes."""
 
-@dataclass(frozen=True)
-class SimulatorPcConfig:
-    """Settings of the Simulator-PC process. Precedence: defaults < TOML [simulator] < CLI."""
 
-    track: str = "gentle"
-    vehicle: str = "compact"
-    mode: str = "lockstep"
-    fps: float = 25.0
-    """Frame rate in real-time mode [frames/s]; also sets the simulation step 1/fps [s]."""
-    lockstep_timeout_s: float = 0.5
-    noise: str = "svideo"
-    jpeg_quality: int = 85
-    seed: int = 0
-    random_start: bool = True
-    width_px: int = 320
-    height_px: int = 240
-    color: str = "bgr"
-    max_frames: int = 0
-    """Stop after this many frames (0 = run until signalled)."""
-    vehicle_id: str = "ego"
-    zenoh_listen: str = "tcp/127.0.0.1:7447"
-    zenoh_allow_remote: bool = False
-    watchdog_s: float = 0.1
-    corrupt_fraction: float = 0.0
-    """Fault injection: this fraction of frames is published with corrupted JPEG bytes."""
-    status_period_s: float = 0.5
+def _is_noise_preset(name: str) -> bool:
+    from bridge.noise.config import (
+        PRESETS as NOISE_PRESETS,
+    )  # the noise model only when a run needs it
 
-    def __post_init__(self) -> None:
-        for f in fields(self):
-            problem = _field_problem(f.name, getattr(self, f.name))
-            if problem is not None:
-                raise ConfigError(f"simulator.{f.name}: {problem}")
-        if 1.0 / self.fps >= self.watchdog_s:
-            # one command per frame cannot keep a watchdog shorter than a frame fed (on
-            # simulation time in lockstep, on the wall clock in real time): every frame would trip it
-            raise ConfigError(
-                f"simulator.fps: at {self.fps:g} frames/s a frame lasts {1e3 / self.fps:.0f} ms, not less than the "
-                f"EPS watchdog's {self.watchdog_s * 1e3:.0f} ms (simulator.watchdog_s): raise fps or watchdog_s"
-            )
-
-    @classmethod
-    def resolve(cls, toml_path: str | None, overrides: dict[str, Any]) -> SimulatorPcConfig:
-        """Defaults < the file's [simulator] table < command-line values (None = not given).
-
-        Every value is checked against its field's type and range before the config is built:
-        a bad one is a `ConfigError` naming where it came from, the field and the problem.
-        """
-        values: dict[str, Any] = {}
-        names = {f.name for f in fields(cls)}
-        if toml_path:
-            try:
-                data = tomllib.loads(Path(toml_path).read_text(encoding="utf-8"))
-            except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-                raise ConfigError(f"{toml_path}: cannot read config: {exc}") from exc
-            table = data.get("simulator", {})
-            if not isinstance(table, dict):
-                raise ConfigError(f"{toml_path}: [simulator] must be a table, got {shown(table)}")
-            for key, value in table.items():
-                if key not in names:
-                    raise ConfigError(f"{toml_path}: unknown field 'simulator.{key}'; known: {', '.join(sorted(names))}")
-                problem = _field_problem(key, value)
-                if problem is not None:
-                    raise ConfigError(f"{toml_path}: simulator.{key}: {problem}")
-                values[key] = value
-        for key, value in overrides.items():
-            if value is None or key not in names:
-                continue
-            problem = _field_problem(key, value)
-            if problem is not None:
-                raise ConfigError(f"command line: simulator.{key}: {problem}")
-            values[key] = value
-        return cls(**values)
+    return name in NOISE_PRESETS
 
 
-def _positive(value: float) -> str | None:
-    return None if value > 0 else f"must be > 0, got {value}"
-
-
-def _camera_problem(**kwargs: Any) -> str | None:
-    from simulator_pc.camera import CameraConfig
-    from simulator_pc.errors import CameraConfigError
-
-    try:
-        CameraConfig(**kwargs)
-    except CameraConfigError as exc:
-        return str(exc)
-    return None
-
-
-def _noise_problem(name: str) -> str | None:
-    from bridge.noise import PRESETS as NOISE_PRESETS
-
-    return None if name in NOISE_PRESETS else f"unknown noise preset {name!r}; one of {', '.join(sorted(NOISE_PRESETS))}"
-
-
-def _vehicle_id_problem(vehicle_id: str) -> str | None:
+def _is_vehicle_id(vehicle_id: str) -> bool:
     from bridge.errors import LinkConfigError
     from bridge.keys import check_vehicle_id
 
     try:
         check_vehicle_id(vehicle_id)
-    except LinkConfigError as exc:
-        return str(exc)
-    return None
+    except LinkConfigError:
+        return False
+    return True
 
 
-_RANGES: dict[str, Callable[[Any], str | None]] = {
-    "track": lambda v: None if v else "must name a built-in track or a track file",
-    "vehicle": lambda v: None if v in PRESETS else f"must be one of {', '.join(PRESETS)}, got {v!r}",
-    "mode": lambda v: None if v in ("lockstep", "realtime") else f"must be 'lockstep' or 'realtime', got {v!r}",
-    "fps": lambda v: None if 1.0 <= v <= 1000.0 else f"must be in [1, 1000], got {v}",
-    "lockstep_timeout_s": _positive,
-    "noise": _noise_problem,
-    "jpeg_quality": lambda v: None if 1 <= v <= 100 else f"must be in [1, 100], got {v}",
-    "seed": lambda v: None if v >= 0 else f"must be >= 0, got {v}",
-    "width_px": lambda v: _camera_problem(width_px=v),
-    "height_px": lambda v: _camera_problem(height_px=v),
-    "color": lambda v: _camera_problem(color=v),
-    "max_frames": lambda v: None if v >= 0 else f"must be >= 0 (0 = until signalled), got {v}",
-    "vehicle_id": _vehicle_id_problem,
-    "watchdog_s": _positive,
-    "corrupt_fraction": lambda v: None if 0.0 <= v <= 1.0 else f"must be in [0, 1], got {v}",
-    "status_period_s": _positive,
-}
-"""Range checks per field of `SimulatorPcConfig`, run once the value has the field's type."""
+@dataclass(frozen=True)
+class SimulatorPcConfig(Config):
+    """Settings of the Simulator-PC process. Precedence: defaults < TOML [simulator] < CLI."""
+
+    section: ClassVar[str] = "simulator"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    track: str = setting(
+        "gentle", test=bool, test_says="must name a built-in track or a track file"
+    )
+    vehicle: str = setting("compact", choices=tuple(PRESETS))
+    mode: str = setting("lockstep", choices=("lockstep", "realtime"))
+    fps: float = setting(25.0, ge=1.0, le=1000.0)
+    """Frame rate in real-time mode [frames/s]; also sets the simulation step 1/fps [s]."""
+    lockstep_timeout_s: float = setting(0.5, gt=0.0)
+    noise: str = setting("svideo", test=_is_noise_preset, test_says="must name a noise preset")
+    jpeg_quality: int = setting(85, ge=1, le=100)
+    seed: int = setting(0, ge=0)
+    random_start: bool = True
+    width_px: int = setting(320, ge=32, le=768)
+    height_px: int = setting(240, ge=24, le=576)
+    color: str = setting("bgr", choices=("bgr", "gray"))
+    max_frames: int = setting(0, ge=0)
+    """Stop after this many frames (0 = run until signalled)."""
+    vehicle_id: str = setting(
+        "ego", test=_is_vehicle_id, test_says="must be 1-64 letters, digits, '_', '-' or '.'"
+    )
+    zenoh_listen: str = "tcp/127.0.0.1:7447"
+    zenoh_allow_remote: bool = False
+    watchdog_s: float = setting(0.1, gt=0.0)
+    corrupt_fraction: float = setting(0.0, ge=0.0, le=1.0)
+    """Fault injection: this fraction of frames is published with corrupted JPEG bytes."""
+    status_period_s: float = setting(0.5, gt=0.0)
+
+    def check(self) -> None:
+        if 1.0 / self.fps >= self.watchdog_s:
+            # one command per frame cannot keep a watchdog shorter than a frame fed (on
+            # simulation time in lockstep, on the wall clock in real time): every frame would
+            # trip it
+            raise ConfigError(
+                f"simulator.fps: at {self.fps:g} frames/s a frame lasts {1e3 / self.fps:.0f} ms,"
+                f" not less than the EPS watchdog's {self.watchdog_s * 1e3:.0f} ms"
+                " (simulator.watchdog_s): raise fps or watchdog_s"
+            )
+
+    @classmethod
+    def load(cls, toml_path: str | None, overrides: dict[str, Any]) -> SimulatorPcConfig:
+        """Defaults < the file's [simulator] table < command-line values (None = not given).
+
+        A bad value is a `ConfigError` naming where it came from, the field and the problem.
+        """
+        layers: list[tuple[str, Mapping[str, Any] | None]] = []
+        if toml_path:
+            try:
+                data = tomllib.loads(Path(toml_path).read_text(encoding="utf-8"))
+            except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+                raise ConfigError(f"{toml_path}: cannot read config: {exc}") from exc
+            layers.append((toml_path, data.get("simulator", {})))
+        known = set(cls.known_fields())
+        layers.append(("command line", {k: v for k, v in overrides.items() if k in known}))
+        return cls.layered(layers)
 
 
-def _field_problem(name: str, value: Any) -> str | None:
-    """What is wrong with ``value`` for the `SimulatorPcConfig` field ``name`` (type, then range)."""
-    problem = value_problem(value, field_types(SimulatorPcConfig)[name])
-    if problem is None and name in _RANGES:
-        problem = _RANGES[name](value)
-    return problem
-
-
-_STAGES = ("state_send", "render", "noise", "encode", "publish", "log", "command_wait", "pace", "step")
+_STAGES = (
+    "state_send",
+    "render",
+    "noise",
+    "encode",
+    "publish",
+    "log",
+    "command_wait",
+    "pace",
+    "step",
+)
 """The frame loop's steps, timed per frame: VEHICLE_STATE out on CAN, render, analog noise,
 JPEG + header, video + telemetry publish, the rerun log, waiting for the command
 (lockstep) or for the next tick (real time), and the EPS + vehicle step."""
@@ -207,8 +165,11 @@ def _round4(value: float | None) -> float | None:
 class SimulatorPc:
     """The process's state; `run()` is the frame loop."""
 
-    def __init__(self, config: SimulatorPcConfig, can_config: Any, runlog: RunLog | None = None) -> None:
-        from bridge.noise import AnalogLink, NoiseConfig
+    def __init__(
+        self, config: SimulatorPcConfig, can_config: Any, runlog: RunLog | None = None
+    ) -> None:
+        from bridge.noise.config import NoiseConfig
+        from bridge.noise.link import AnalogLink
         from simulator_pc.camera import CameraConfig
         from simulator_pc.eps import Eps
 
@@ -217,14 +178,30 @@ class SimulatorPc:
         self.road = resolve_track(config.track)
         self.params = vehicle_preset(config.vehicle)
         cam = CameraConfig(width_px=config.width_px, height_px=config.height_px, color=config.color)
-        self.sim = Simulation(self.road, self.params, cam, SimConfig(dt_s=1.0 / config.fps, random_start=config.random_start))
+        self.sim = Simulation(
+            self.road,
+            self.params,
+            cam,
+            SimConfig(dt_s=1.0 / config.fps, random_start=config.random_start),
+        )
         self.rng = np.random.default_rng(config.seed)
         self.sim.reset(np.random.default_rng(config.seed))
-        self.link = AnalogLink(NoiseConfig.preset(config.noise), np.random.default_rng(config.seed + 1))
+        self.link = AnalogLink(
+            NoiseConfig.preset(config.noise), np.random.default_rng(config.seed + 1)
+        )
         self._lockstep = config.mode == "lockstep"
         self._episode_time_base = 0.0
-        clock = (lambda: self.sim.sim_time_s + self._episode_time_base) if self._lockstep else time.monotonic
-        self.eps = Eps(self.params.max_steer_rad, self.params.steer_rate_limit_radps, config.watchdog_s, clock=clock)
+        clock = (
+            (lambda: self.sim.sim_time_s + self._episode_time_base)
+            if self._lockstep
+            else time.monotonic
+        )
+        self.eps = Eps(
+            self.params.max_steer_rad,
+            self.params.steer_rate_limit_radps,
+            config.watchdog_s,
+            clock=clock,
+        )
         self.runlog = runlog
         self.stop_requested = False
         self.frames = 0
@@ -235,7 +212,9 @@ class SimulatorPc:
         self.offroad_events = 0
         # timings of the last STATS_WINDOW frames: bounded memory however long the run
         self.latency_ms: deque[float] = deque(maxlen=STATS_WINDOW)
-        self.stage_ms: dict[str, deque[float]] = {name: deque(maxlen=STATS_WINDOW) for name in _STAGES}
+        self.stage_ms: dict[str, deque[float]] = {
+            name: deque(maxlen=STATS_WINDOW) for name in _STAGES
+        }
         """Per frame, the wall time [ms] of each step of the frame loop (`_STAGES`)."""
         self._abs_offset_sum = 0.0  # the mean |lateral offset| over every frame, kept as a sum
         self._abs_offset_n = 0
@@ -273,7 +252,11 @@ class SimulatorPc:
             TelemetryPublisher(session, cfg.vehicle_id) as telemetry,
         ):
             state_tx.send_status(NodeState.RUNNING, self.eps.stats)
-            print(f"simulator-pc ready video=zenoh:{cfg.zenoh_listen} can={self.can_config.description}", flush=True)
+            print(
+                f"simulator-pc ready video=zenoh:{cfg.zenoh_listen} "
+                f"can={self.can_config.description}",
+                flush=True,
+            )
             if self._lockstep:
                 # lockstep starts with the System-PC listening: no frames wasted on nobody
                 while not self.stop_requested and not video.wait_for_subscriber(0.2):
@@ -283,12 +266,16 @@ class SimulatorPc:
             if not self._lockstep:
                 # Like a real EPS, the watchdog runs on its own, whatever the video path does
                 # (a zenoh publish may stall while a dead peer's link times out).
-                can_thread = threading.Thread(target=self._can_loop, args=(receiver,), name="can-eps", daemon=True)
+                can_thread = threading.Thread(
+                    target=self._can_loop, args=(receiver,), name="can-eps", daemon=True
+                )
                 can_thread.start()
             next_tick = time.monotonic()
             last_status = time.monotonic()
             try:
-                while not self.stop_requested and (cfg.max_frames <= 0 or self.frames < cfg.max_frames):
+                while not self.stop_requested and (
+                    cfg.max_frames <= 0 or self.frames < cfg.max_frames
+                ):
                     seq = self.frames
                     tel = self.sim.telemetry()
                     # VEHICLE_STATE for frame N goes out before frame N is even rendered (the state
@@ -300,8 +287,12 @@ class SimulatorPc:
                         eps_fault = self.eps.faulted
                     state_tx.send(
                         VehicleState(
-                            speed_mps=tel.speed_mps, steer_angle_rad=tel.steer_rad, frame_seq=seq,
-                            episode_reset=self._episode_reset_flag, episode_done=False, eps_fault=eps_fault,
+                            speed_mps=tel.speed_mps,
+                            steer_angle_rad=tel.steer_rad,
+                            frame_seq=seq,
+                            episode_reset=self._episode_reset_flag,
+                            episode_done=False,
+                            eps_fault=eps_fault,
                         )
                     )
                     self._episode_reset_flag = False
@@ -310,7 +301,13 @@ class SimulatorPc:
                     t1 = time.perf_counter()
                     noisy, record = self.link.apply(image)
                     t2 = time.perf_counter()
-                    jpeg, header = encode_frame(noisy, seq=seq, sim_time_s=tel.sim_time_s, noise=record, quality=cfg.jpeg_quality)
+                    jpeg, header = encode_frame(
+                        noisy,
+                        seq=seq,
+                        sim_time_s=tel.sim_time_s,
+                        noise=record,
+                        quality=cfg.jpeg_quality,
+                    )
                     if cfg.corrupt_fraction > 0 and self.rng.random() < cfg.corrupt_fraction:
                         jpeg = self._corrupt(jpeg)
                         self.corrupted += 1
@@ -330,14 +327,17 @@ class SimulatorPc:
                             self.lockstep_timeouts += 1
                         self._watch_fault()
                     else:
-                        # the CAN thread feeds the EPS and its watchdog; this loop only keeps the rate
+                        # the CAN thread feeds the EPS and its watchdog; this loop only keeps
+                        # the rate
                         with self._eps_lock:
                             self._published = (seq, t_pub)
                         next_tick += period
                         remaining = next_tick - time.monotonic()
                         if remaining > 0:
                             self._stop_event.wait(remaining)
-                        if time.monotonic() - next_tick > period:  # fell behind: do not try to catch up
+                        if (
+                            time.monotonic() - next_tick > period
+                        ):  # fell behind: do not try to catch up
                             next_tick = time.monotonic()
                     t6 = time.perf_counter()
                     lap_before = self.sim.lap
@@ -363,7 +363,9 @@ class SimulatorPc:
                     if time.monotonic() - last_status >= cfg.status_period_s:
                         with self._eps_lock:
                             faulted, stats = self.eps.faulted, self.eps.stats
-                        state_tx.send_status(NodeState.DEGRADED if faulted else NodeState.RUNNING, stats)
+                        state_tx.send_status(
+                            NodeState.DEGRADED if faulted else NodeState.RUNNING, stats
+                        )
                         last_status = time.monotonic()
             finally:
                 # the CAN thread stops before the bus it reads is shut down, however the loop ended
@@ -401,9 +403,22 @@ class SimulatorPc:
         """Report watchdog trips and recoveries as they happen (stdout line + summary)."""
         faulted = self.eps.faulted
         if faulted and not self._faulted_seen:
-            age_ms = (time.monotonic() - self._last_command_wall) * 1e3 if self._last_command_wall else None
-            self.watchdog_events.append({"frame": self.frames, "since_last_command_ms": None if age_ms is None else round(age_ms, 1)})
-            what = f"no valid steering command for {age_ms:.0f} ms, steering to neutral" if age_ms is not None else "steering to neutral"
+            age_ms = (
+                (time.monotonic() - self._last_command_wall) * 1e3
+                if self._last_command_wall
+                else None
+            )
+            self.watchdog_events.append(
+                {
+                    "frame": self.frames,
+                    "since_last_command_ms": None if age_ms is None else round(age_ms, 1),
+                }
+            )
+            what = (
+                f"no valid steering command for {age_ms:.0f} ms, steering to neutral"
+                if age_ms is not None
+                else "steering to neutral"
+            )
             # `at` is CLOCK_MONOTONIC, the same clock in every process of the host
             print(f"simulator-pc eps fault: {what} (at {time.monotonic():.3f} s)", flush=True)
         elif not faulted and self._faulted_seen:
@@ -435,12 +450,14 @@ class SimulatorPc:
         self._episode_reset_flag = True
 
     def _log(self, seq: int, jpeg: bytes, tel: Any) -> None:
-        from bridge.runlog import Entities
+        from bridge.runlog.entities import Entities
 
         rl = self.runlog
         assert rl is not None  # called only with a run log
         if not self._map_logged:
-            rl.road_map(Entities.ROAD, np.column_stack([self.road.x, self.road.y]), self.road.half_width_m)
+            rl.road_map(
+                Entities.ROAD, np.column_stack([self.road.x, self.road.y]), self.road.half_width_m
+            )
             self._map_logged = True
         rl.set_frame(seq, tel.sim_time_s)
         rl.jpeg(Entities.CAMERA_NOISY, jpeg)
@@ -451,11 +468,19 @@ class SimulatorPc:
             stats, faulted = self.eps.stats, self.eps.faulted
         rejected = stats.rejected_total
         if rejected != self._rejects_logged:
-            rl.text(Entities.CAN_LOG, f"EPS rejected {rejected - self._rejects_logged} CAN frame(s): {stats.as_dict()}", "WARN")
+            rl.text(
+                Entities.CAN_LOG,
+                f"EPS rejected {rejected - self._rejects_logged} CAN frame(s): {stats.as_dict()}",
+                "WARN",
+            )
             self._rejects_logged = rejected
         if faulted != self._fault_logged:
             self._fault_logged = faulted
-            rl.text(Entities.FAULTS, "EPS watchdog tripped: neutral steering" if self._fault_logged else "EPS recovered", "WARN")
+            rl.text(
+                Entities.FAULTS,
+                "EPS watchdog tripped: neutral steering" if self._fault_logged else "EPS recovered",
+                "WARN",
+            )
 
     def summary(self, wall_s: float) -> dict[str, Any]:
         eps = self.eps.stats
@@ -470,7 +495,9 @@ class SimulatorPc:
             "episodes": self.episodes,
             "offroad_events": self.offroad_events,
             "laps": self.laps,
-            "mean_abs_lateral_offset_m": self._abs_offset_sum / self._abs_offset_n if self._abs_offset_n else None,
+            "mean_abs_lateral_offset_m": self._abs_offset_sum / self._abs_offset_n
+            if self._abs_offset_n
+            else None,
             "latency_frame_to_command_ms_p50": _percentile(self.latency_ms, 50),
             "latency_frame_to_command_ms_p99": _percentile(self.latency_ms, 99),
             "stage_ms_p50": {k: _round4(_percentile(v, 50)) for k, v in self.stage_ms.items() if v},
@@ -484,9 +511,11 @@ class SimulatorPc:
 
 def add_subparser(sub: Any) -> None:
     from bridge.can_bus import add_can_arguments
-    from bridge.runlog import RunLogConfig
+    from bridge.runlog.config import RunLogConfig
 
-    p = sub.add_parser("run", help="run the Simulator-PC on the links (zenoh video out, CAN steering in)")
+    p = sub.add_parser(
+        "run", help="run the Simulator-PC on the links (zenoh video out, CAN steering in)"
+    )
     p.add_argument("--config", help="TOML file with a [simulator] table (and [can])")
     p.add_argument("--track", help=f"built-in ({', '.join(BUILTIN_TRACKS)}) or a track file")
     p.add_argument("--vehicle", choices=sorted(PRESETS))
@@ -496,17 +525,36 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--noise", help="clean, svideo (default), camera-on-monitor, harsh")
     p.add_argument("--jpeg-quality", type=int)
     p.add_argument("--seed", type=int)
-    p.add_argument("--fixed-start", dest="random_start", action="store_false", default=None,
-                   help="start every episode at the track start (default: seeded random pose)")
+    p.add_argument(
+        "--fixed-start",
+        dest="random_start",
+        action="store_false",
+        default=None,
+        help="start every episode at the track start (default: seeded random pose)",
+    )
     p.add_argument("--width", dest="width_px", type=int)
     p.add_argument("--height", dest="height_px", type=int)
     p.add_argument("--max-frames", type=int)
     p.add_argument("--vehicle-id")
     p.add_argument("--zenoh-listen", help="zenoh endpoint to listen on, default tcp/127.0.0.1:7447")
-    p.add_argument("--zenoh-allow-remote", action="store_true", default=None, help="allow a non-loopback listen endpoint (two hosts)")
+    p.add_argument(
+        "--zenoh-allow-remote",
+        action="store_true",
+        default=None,
+        help="allow a non-loopback listen endpoint (two hosts)",
+    )
     p.add_argument("--watchdog-s", type=float)
-    p.add_argument("--corrupt-fraction", type=float, help="fault injection: fraction of corrupted frames")
-    p.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), for real-time mode on a loaded host; 0 = default policy")
+    p.add_argument(
+        "--corrupt-fraction", type=float, help="fault injection: fraction of corrupted frames"
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=priority_arg,
+        default=0,
+        metavar="PRIO",
+        help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), "
+        "for real-time mode on a loaded host; 0 = default policy",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     add_can_arguments(p)
     RunLogConfig.add_arguments(p)
@@ -517,21 +565,27 @@ def run_command(args: argparse.Namespace) -> int:
     from bridge.can_bus import config_from_args
 
     overrides = {k: v for k, v in vars(args).items()}
-    config = SimulatorPcConfig.resolve(args.config, overrides)
+    config = SimulatorPcConfig.load(args.config, overrides)
     can_config = config_from_args(args)
-    request_scheduling("simulator-pc", args.rt_priority)  # before any link opens: their threads inherit it
+    request_scheduling(
+        "simulator-pc", args.rt_priority
+    )  # before any link opens: their threads inherit it
     runlog = _open_runlog(args)
     return run_node(
-        SimulatorPc(config, can_config, runlog), runlog, json_out=args.json,
+        SimulatorPc(config, can_config, runlog),
+        runlog,
+        json_out=args.json,
         line=lambda s: (
-            f"simulator-pc: {s['frames']} frames in {s['wall_s']} s ({s['mode']}), {s['episodes']} episodes, "
-            f"{s['lockstep_timeouts']} lockstep timeouts, {s['eps_rejected_total']} CAN frames rejected"
+            f"simulator-pc: {s['frames']} frames in {s['wall_s']} s ({s['mode']}), "
+            f"{s['episodes']} episodes, {s['lockstep_timeouts']} lockstep timeouts, "
+            f"{s['eps_rejected_total']} CAN frames rejected"
         ),
     )
 
 
 def _open_runlog(args: argparse.Namespace) -> Any | None:
-    from bridge.runlog import RunLog, RunLogConfig
+    from bridge.runlog.config import RunLogConfig
+    from bridge.runlog.log import RunLog
 
     cfg = RunLogConfig.from_args(args, role="simulator")
     return RunLog(cfg) if cfg.active else None

@@ -31,7 +31,8 @@ Track file format (TOML), documented here because it is the user's interface::
     length_m = 62.8
     radius_m = 40.0
     [[segment]]
-    kind = "clothoid"        # length_m, curvature linear from curvature_start_1pm to curvature_end_1pm
+    kind = "clothoid"        # length_m, curvature linear from curvature_start_1pm
+                             # to curvature_end_1pm
     length_m = 20.0
     curvature_start_1pm = 0.0
     curvature_end_1pm = 0.025
@@ -54,15 +55,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
+from common.config import Config, setting
 from common.config_fields import named_problem, shown
-from simulator_pc.errors import TrackFileError
+from simulator_pc.errors import ConfigError, TrackFileError
 
 FloatArray = NDArray[np.float64]
 
@@ -382,22 +384,17 @@ class Road:
 
 # -- generators -----------------------------------------------------------------------------
 @dataclass(frozen=True)
-class GeneratorConfig:
+class GeneratorConfig(Config):
     """Limits of the seeded procedural generator."""
 
-    seed: int = 0
-    length_m: float = 600.0
-    max_curvature_1pm: float = 0.04
-    max_curvature_rate_1pm2: float = 0.004
-    closed: bool = True
+    section: ClassVar[str] = "generator"
+    error: ClassVar[type[Exception]] = ConfigError
 
-    def __post_init__(self) -> None:
-        if not (50.0 <= self.length_m <= MAX_TRACK_LENGTH_M):
-            raise ValueError(f"length_m must be in [50, {MAX_TRACK_LENGTH_M:.0f}], got {self.length_m}")
-        if not (0.0 < self.max_curvature_1pm <= 0.2):
-            raise ValueError(f"max_curvature_1pm must be in (0, 0.2], got {self.max_curvature_1pm}")
-        if self.max_curvature_rate_1pm2 <= 0:
-            raise ValueError("max_curvature_rate_1pm2 must be > 0")
+    seed: int = 0
+    length_m: float = setting(600.0, ge=50.0, le=MAX_TRACK_LENGTH_M)
+    max_curvature_1pm: float = setting(0.04, gt=0.0, le=0.2)
+    max_curvature_rate_1pm2: float = setting(0.004, gt=0.0)
+    closed: bool = True
 
 
 def generate_road(config: GeneratorConfig, **kwargs: Any) -> Road:
@@ -451,7 +448,9 @@ def _field(table: Any, key: str, path: Path, where: str, kind: Any, default: Any
     an integer too, only finite values, a bool field only true/false); integers come back as
     floats for float fields."""
     if not isinstance(table, dict):
-        raise TrackFileError(f"{path}: field '{where.rstrip('.')}' must be a table, got {shown(table)}")
+        raise TrackFileError(
+            f"{path}: field '{where.rstrip('.')}' must be a table, got {shown(table)}"
+        )
     if key not in table:
         if default is ...:
             raise TrackFileError(f"{path}: field '{where}{key}' is missing")
@@ -470,7 +469,9 @@ _SEGMENT_KEYS: dict[str, frozenset[str]] = {
 }
 _TABLE_KEYS: dict[str, frozenset[str]] = {
     "": frozenset({"track", "marks", "segment", "centreline", "generator"}),
-    "track.": frozenset({"name", "closed", "lane_width_m", "start_s_m", "x0_m", "y0_m", "heading0_rad"}),
+    "track.": frozenset(
+        {"name", "closed", "lane_width_m", "start_s_m", "x0_m", "y0_m", "heading0_rad"}
+    ),
     "marks.": frozenset({"width_m", "dash_m", "gap_m"}),
     "centreline.": frozenset({"points_m"}),
     "generator.": frozenset({"seed", "length_m", "max_curvature_1pm", "max_curvature_rate_1pm2"}),
@@ -482,7 +483,8 @@ def _no_unknown(table: Mapping[str, Any], allowed: frozenset[str], path: Path, w
     unknown = sorted(str(k) for k in table if k not in allowed)
     if unknown:
         raise TrackFileError(
-            f"{path}: unknown field(s) {', '.join(repr(where + k) for k in unknown)}; known here: {', '.join(sorted(allowed))}"
+            f"{path}: unknown field(s) {', '.join(repr(where + k) for k in unknown)}; "
+            f"known here: {', '.join(sorted(allowed))}"
         )
 
 
@@ -500,12 +502,14 @@ def _segments_to_curvature(segments: list[Any], path: Path) -> FloatArray:
         length = _field(seg, "length_m", path, where, float)
         if not (0 < length <= MAX_TRACK_LENGTH_M):
             raise TrackFileError(
-                f"{path}: field '{where}length_m' must be > 0 and <= {MAX_TRACK_LENGTH_M:.0f} m, got {length}"
+                f"{path}: field '{where}length_m' must be > 0 and "
+                f"<= {MAX_TRACK_LENGTH_M:.0f} m, got {length}"
             )
         total += length
         if total > MAX_TRACK_LENGTH_M:
             raise TrackFileError(
-                f"{path}: field '{where}length_m': the segments add up to more than {MAX_TRACK_LENGTH_M:.0f} m"
+                f"{path}: field '{where}length_m': the segments add up to more than "
+                f"{MAX_TRACK_LENGTH_M:.0f} m"
             )
         n = max(1, int(round(length / ds)))
         if kind == "straight":
@@ -536,7 +540,8 @@ def parse_track(data: dict[str, Any], path: Path) -> Road:
     road = _parse_track(data, path)
     if not (0.0 <= road.start_s_m <= road.length_m):
         raise TrackFileError(
-            f"{path}: field 'track.start_s_m' must be in [0, {road.length_m:.1f}] (the course length), got {road.start_s_m}"
+            f"{path}: field 'track.start_s_m' must be in [0, {road.length_m:.1f}] "
+            f"(the course length), got {road.start_s_m}"
         )
     return road
 
@@ -550,7 +555,9 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
     closed = _field(track, "closed", path, "track.", bool)
     lane_width = _field(track, "lane_width_m", path, "track.", float, 3.0)
     if not (1.5 <= lane_width <= 10.0):
-        raise TrackFileError(f"{path}: field 'track.lane_width_m' must be in [1.5, 10], got {lane_width}")
+        raise TrackFileError(
+            f"{path}: field 'track.lane_width_m' must be in [1.5, 10], got {lane_width}"
+        )
     name = _field(track, "name", path, "track.", str, path.stem)
     start_s = _field(track, "start_s_m", path, "track.", float, 0.0)
     marks_t = data.get("marks", {})
@@ -565,11 +572,17 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
         )
     except ValueError as exc:
         raise TrackFileError(f"{path}: table 'marks': {exc}") from exc
-    kw: dict[str, Any] = {"lane_width_m": lane_width, "marks": marks, "name": name, "start_s_m": start_s}
+    kw: dict[str, Any] = {
+        "lane_width_m": lane_width,
+        "marks": marks,
+        "name": name,
+        "start_s_m": start_s,
+    }
     ways = [k for k in ("segment", "centreline", "generator") if k in data]
     if len(ways) != 1:
         raise TrackFileError(
-            f"{path}: give the centreline exactly one way ([[segment]], [centreline] or [generator]), got {ways or 'none'}"
+            f"{path}: give the centreline exactly one way "
+            f"([[segment]], [centreline] or [generator]), got {ways or 'none'}"
         )
     way = ways[0]
     if way == "segment":
@@ -602,14 +615,21 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
         try:
             arr = np.asarray(pts, dtype=np.float64)
         except (ValueError, TypeError) as exc:
-            raise TrackFileError(f"{path}: field 'centreline.points_m': must be [x, y] pairs of numbers: {exc}") from exc
+            raise TrackFileError(
+                f"{path}: field 'centreline.points_m': must be [x, y] pairs of numbers: {exc}"
+            ) from exc
         if not np.all(np.isfinite(arr)):
-            raise TrackFileError(f"{path}: field 'centreline.points_m': every coordinate must be a finite number")
+            raise TrackFileError(
+                f"{path}: field 'centreline.points_m': every coordinate must be a finite number"
+            )
         if arr.ndim == 2 and arr.shape[1] == 2 and len(arr) > 1:
-            polyline = float(np.sum(np.hypot(*np.diff(np.vstack([arr, arr[:1]]) if closed else arr, axis=0).T)))
+            polyline = float(
+                np.sum(np.hypot(*np.diff(np.vstack([arr, arr[:1]]) if closed else arr, axis=0).T))
+            )
             if polyline > MAX_TRACK_LENGTH_M:
                 raise TrackFileError(
-                    f"{path}: field 'centreline.points_m': the points span {polyline:.0f} m, more than {MAX_TRACK_LENGTH_M:.0f} m"
+                    f"{path}: field 'centreline.points_m': the points span {polyline:.0f} m, "
+                    f"more than {MAX_TRACK_LENGTH_M:.0f} m"
                 )
         try:
             return Road.from_points(arr, closed=closed, **kw)
@@ -630,12 +650,15 @@ def _parse_track(data: dict[str, Any], path: Path) -> Road:
             closed=closed,
         )
         return generate_road(cfg, **kw)
+    except ConfigError as exc:
+        raise TrackFileError(f"{path}: {exc}") from exc
     except ValueError as exc:
         raise TrackFileError(f"{path}: table 'generator': {exc}") from exc
 
 
 def load_track(path: str | Path) -> Road:
-    """Read a TOML track file; any problem raises `TrackFileError` naming file, field and problem."""
+    """Read a TOML track file; any problem raises `TrackFileError` naming file, field and
+    problem."""
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
@@ -651,7 +674,9 @@ def load_track(path: str | Path) -> Road:
 def builtin_track(name: str) -> Road:
     """One of the built-in courses of rising difficulty: gentle, mixed, twisty."""
     if name not in BUILTIN_TRACKS:
-        raise TrackFileError(f"unknown built-in track {name!r}; choose one of {', '.join(BUILTIN_TRACKS)}")
+        raise TrackFileError(
+            f"unknown built-in track {name!r}; choose one of {', '.join(BUILTIN_TRACKS)}"
+        )
     ref = resources.files("simulator_pc").joinpath("tracks", f"{name}.toml")
     with resources.as_file(ref) as p:
         return load_track(p)

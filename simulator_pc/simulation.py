@@ -10,35 +10,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from common.config import Config, setting
 from simulator_pc.camera import Camera, CameraConfig, MarkTruth
+from simulator_pc.errors import ConfigError
 from simulator_pc.road import Road
 from simulator_pc.vehicle import Vehicle, VehicleParams
 
 
 @dataclass(frozen=True)
-class SimConfig:
+class SimConfig(Config):
     """Episode rules. Times in seconds, lengths in metres."""
 
-    dt_s: float = 0.04
+    section: ClassVar[str] = "simulation"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    dt_s: float = setting(0.04, ge=1e-3, le=0.5)
     """Simulation step: 40 ms, one PAL frame (25 frames/s)."""
-    section_length_m: float = 50.0
+    section_length_m: float = setting(50.0, gt=0.0)
     """Length of a timed road section (the section-timer reward's boundaries)."""
     offroad_margin_m: float = 0.0
     """The episode ends when the rear axle centre is this far beyond the road edge."""
     random_start: bool = False
-    start_offset_max_m: float = 1.5
-    start_heading_max_rad: float = 0.08
-
-    def __post_init__(self) -> None:
-        if not (1e-3 <= self.dt_s <= 0.5):
-            raise ValueError(f"dt_s must be in [0.001, 0.5], got {self.dt_s}")
-        if self.section_length_m <= 0:
-            raise ValueError(f"section_length_m must be > 0, got {self.section_length_m}")
+    start_offset_max_m: float = setting(1.5, ge=0.0)
+    start_heading_max_rad: float = setting(0.08, ge=0.0)
 
 
 @dataclass
@@ -104,7 +103,11 @@ class Simulation:
         d0 = 0.0
         dyaw = 0.0
         if rand:
-            s0 = float(self._rng.uniform(0.0, self.road.length_m if self.road.closed else self.road.length_m * 0.5))
+            s0 = float(
+                self._rng.uniform(
+                    0.0, self.road.length_m if self.road.closed else self.road.length_m * 0.5
+                )
+            )
             d0 = float(self._rng.uniform(-cfg.start_offset_max_m, cfg.start_offset_max_m))
             dyaw = float(self._rng.uniform(-cfg.start_heading_max_rad, cfg.start_heading_max_rad))
         x, y = self.road.to_world(s0, d0)
@@ -165,11 +168,15 @@ class Simulation:
 
     def render(self) -> NDArray[np.uint8]:
         st = self.vehicle.state
-        return self.camera.render(self.road, st.x_m, st.y_m, st.yaw_rad, s_hint=self._camera_s_hint())
+        return self.camera.render(
+            self.road, st.x_m, st.y_m, st.yaw_rad, s_hint=self._camera_s_hint()
+        )
 
     def ground_truth(self) -> MarkTruth:
         st = self.vehicle.state
-        return self.camera.ground_truth(self.road, st.x_m, st.y_m, st.yaw_rad, s_hint=self._camera_s_hint())
+        return self.camera.ground_truth(
+            self.road, st.x_m, st.y_m, st.yaw_rad, s_hint=self._camera_s_hint()
+        )
 
     def telemetry(self) -> Telemetry:
         st = self.vehicle.state

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
+from common.config import Config, setting
 from simulator_pc.errors import VehicleConfigError
 
 N_COMMANDS = 11
@@ -28,33 +29,26 @@ N_COMMANDS = 11
 
 
 @dataclass(frozen=True)
-class VehicleParams:
+class VehicleParams(Config):
     """Physical parameters of one vehicle. Units are in the names."""
 
+    section: ClassVar[str] = "vehicle"
+    error: ClassVar[type[Exception]] = VehicleConfigError
+
     name: str
-    wheelbase_m: float
-    speed_mps: float
-    max_steer_rad: float
+    wheelbase_m: float = setting(ge=0.5, le=15.0)
+    speed_mps: float = setting(gt=0.0, le=70.0)
+    max_steer_rad: float = setting(gt=0.0, lt=math.radians(60))
     """Commanded steering range at the wheels: command 0 = +max (left), 10 = -max (right)."""
-    steer_rate_limit_radps: float
-    steer_tau_s: float
+    steer_rate_limit_radps: float = setting(gt=0.0)
+    steer_tau_s: float = setting(ge=0.0, le=2.0)
     """First-order lag time constant of the steering actuator (0 = no lag)."""
-    width_m: float = 1.8
+    width_m: float = setting(1.8, ge=0.5, le=3.0)
     length_m: float = 4.3
 
-    def __post_init__(self) -> None:
-        checks = [
-            (0.5 <= self.wheelbase_m <= 15.0, f"wheelbase_m must be in [0.5, 15], got {self.wheelbase_m}"),
-            (0.0 < self.speed_mps <= 70.0, f"speed_mps must be in (0, 70], got {self.speed_mps}"),
-            (0.0 < self.max_steer_rad < math.radians(60), f"max_steer_rad must be in (0, 60 deg), got {self.max_steer_rad}"),
-            (self.steer_rate_limit_radps > 0.0, f"steer_rate_limit_radps must be > 0, got {self.steer_rate_limit_radps}"),
-            (0.0 <= self.steer_tau_s <= 2.0, f"steer_tau_s must be in [0, 2], got {self.steer_tau_s}"),
-            (0.5 <= self.width_m <= 3.0, f"width_m must be in [0.5, 3], got {self.width_m}"),
-            (self.length_m >= self.wheelbase_m, f"length_m ({self.length_m}) must be >= wheelbase_m ({self.wheelbase_m})"),
-        ]
-        for ok, msg in checks:
-            if not ok:
-                raise VehicleConfigError(f"vehicle {self.name!r}: {msg}")
+    def check(self) -> None:
+        if self.length_m < self.wheelbase_m:
+            raise self.invalid("length_m", f"must be >= wheelbase_m ({self.wheelbase_m})")
 
     @property
     def min_turn_radius_m(self) -> float:
@@ -63,7 +57,9 @@ class VehicleParams:
     def command_to_steer_rad(self, index: int) -> float:
         """Steering angle of command ``index`` (0 = sharp left ... 10 = sharp right)."""
         if not (0 <= index < N_COMMANDS):
-            raise VehicleConfigError(f"steering command must be in 0..{N_COMMANDS - 1}, got {index}")
+            raise VehicleConfigError(
+                f"steering command must be in 0..{N_COMMANDS - 1}, got {index}"
+            )
         return self.max_steer_rad * (1.0 - 2.0 * index / (N_COMMANDS - 1))
 
     def steer_to_command(self, steer_rad: float) -> int:
@@ -81,16 +77,34 @@ class VehicleParams:
 
 PRESETS: dict[str, VehicleParams] = {
     "compact": VehicleParams(
-        name="compact", wheelbase_m=2.6, speed_mps=12.0, max_steer_rad=0.20,
-        steer_rate_limit_radps=0.8, steer_tau_s=0.05, width_m=1.75, length_m=4.2,
+        name="compact",
+        wheelbase_m=2.6,
+        speed_mps=12.0,
+        max_steer_rad=0.20,
+        steer_rate_limit_radps=0.8,
+        steer_tau_s=0.05,
+        width_m=1.75,
+        length_m=4.2,
     ),
     "van": VehicleParams(
-        name="van", wheelbase_m=3.4, speed_mps=10.0, max_steer_rad=0.22,
-        steer_rate_limit_radps=0.5, steer_tau_s=0.12, width_m=2.0, length_m=5.4,
+        name="van",
+        wheelbase_m=3.4,
+        speed_mps=10.0,
+        max_steer_rad=0.22,
+        steer_rate_limit_radps=0.5,
+        steer_tau_s=0.12,
+        width_m=2.0,
+        length_m=5.4,
     ),
     "truck": VehicleParams(
-        name="truck", wheelbase_m=5.8, speed_mps=8.0, max_steer_rad=0.32,
-        steer_rate_limit_radps=0.3, steer_tau_s=0.25, width_m=2.5, length_m=9.0,
+        name="truck",
+        wheelbase_m=5.8,
+        speed_mps=8.0,
+        max_steer_rad=0.32,
+        steer_rate_limit_radps=0.3,
+        steer_tau_s=0.25,
+        width_m=2.5,
+        length_m=9.0,
     ),
 }
 
@@ -112,9 +126,7 @@ class VehicleState:
     steer_rad: float = 0.0
 
 
-def step_actuator(
-    steer_rad: float, target_rad: float, params: VehicleParams, dt_s: float
-) -> float:
+def step_actuator(steer_rad: float, target_rad: float, params: VehicleParams, dt_s: float) -> float:
     """One step of the steering actuator: first-order lag, then the rate limit, then the range."""
     # min/max rather than np.clip: the same value, without numpy's per-call cost on scalars
     target = float(min(max(target_rad, -params.max_steer_rad), params.max_steer_rad))

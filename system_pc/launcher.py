@@ -31,7 +31,14 @@ class LaunchError(SystemPcError):
 class ManagedProcess:
     """One child process with line-buffered stdout captured on a reader thread."""
 
-    def __init__(self, name: str, argv: list[str], *, env: dict[str, str] | None = None, log_dir: Path | None = None) -> None:
+    def __init__(
+        self,
+        name: str,
+        argv: list[str],
+        *,
+        env: dict[str, str] | None = None,
+        log_dir: Path | None = None,
+    ) -> None:
         self.name = name
         self.argv = argv
         self.lines: deque[str] = deque(maxlen=2000)
@@ -48,8 +55,13 @@ class ManagedProcess:
         full_env.setdefault("PYTHONUNBUFFERED", "1")
         try:
             self.proc = subprocess.Popen(
-                argv, stdout=subprocess.PIPE, stderr=self._stderr, stdin=subprocess.DEVNULL,
-                env=full_env, text=True, bufsize=1,
+                argv,
+                stdout=subprocess.PIPE,
+                stderr=self._stderr,
+                stdin=subprocess.DEVNULL,
+                env=full_env,
+                text=True,
+                bufsize=1,
             )
         except OSError as exc:
             raise LaunchError(f"{name}: cannot start {argv[0]}: {exc}") from exc
@@ -70,14 +82,19 @@ class ManagedProcess:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise LaunchError(f"{self.name}: not ready after {timeout_s:.0f} s{self._stderr_tail()}")
+                raise LaunchError(
+                    f"{self.name}: not ready after {timeout_s:.0f} s{self._stderr_tail()}"
+                )
             try:
                 line = self._queue.get(timeout=remaining)
             except queue.Empty:
                 continue
             if line is None:
                 self.proc.wait()
-                raise LaunchError(f"{self.name}: exited with code {self.proc.returncode} before '{prefix}'{self._stderr_tail()}")
+                raise LaunchError(
+                    f"{self.name}: exited with code {self.proc.returncode} "
+                    f"before '{prefix}'{self._stderr_tail()}"
+                )
             if line.startswith(prefix):
                 return line
 
@@ -142,11 +159,17 @@ class ManagedProcess:
             return ""
         if not isinstance(self._stderr, int):
             self._stderr.flush()
-        tail = self._stderr_path.read_text(encoding="utf-8", errors="replace").strip().splitlines()[-8:]
+        tail = (
+            self._stderr_path.read_text(encoding="utf-8", errors="replace")
+            .strip()
+            .splitlines()[-8:]
+        )
         return ("\n  " + "\n  ".join(tail)) if tail else ""
 
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:
+    def __exit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.stop()

@@ -17,111 +17,83 @@ and the configuration; a `Learner` built from it resumes where it stopped.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field, fields
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from common.config_fields import shown, table_problem
+from common.config import Config, setting
 from system_pc.errors import ConfigError, KnowledgeError
 from system_pc.learning.agent import Agent, AgentConfig
-from system_pc.learning.knowledge import KnowledgeSnapshot, agent_snapshot, restore_agent
+from system_pc.learning.agent_knowledge import agent_snapshot, restore_agent
+from system_pc.learning.knowledge import KnowledgeSnapshot
 from system_pc.learning.reward import LateralRewardConfig, lateral_reward
 from system_pc.learning.situations import SituationConfig, SituationDatabase
 from system_pc.learning.smoothness import SmoothnessConfig, SmoothnessTracker, smoothness
 from system_pc.perception.acsd import AcsdConfig
-from system_pc.perception.marks import MarkObservation
+from system_pc.perception.observation import MarkObservation
 from system_pc.perception.pipeline import Perception, PerceptionConfig
 
 _SITUATIONS_PREFIX = "situations."
 
-DEFAULT_ACSD = AcsdConfig(lateral_bins=1, heading_bins=1, curvature_bins=1, position_rows=1, position_bins=11)
+DEFAULT_ACSD = AcsdConfig(
+    lateral_bins=1, heading_bins=1, curvature_bins=1, position_rows=1, position_bins=11
+)
 """The paper's task (a) situations R1 .. R11: the road centre's column where the camera sees it
 on its nearest scan row (about 3 m ahead), in 11 classes. It tells where the road goes, not only
-where the vehicle is, so it damps the swing a rear-axle offset alone cannot. Measured through the
-real two-PC loop (gentle, svideo, 10,000 lockstep actions, greedy evaluation over 1,000 frames
-from the fixed start), against the earlier default of 7 lateral x 7 heading bins with a
-driving-angle reward term: these situations with the linear reward below left the road 0 times
-in each of the seeds 1-7 and 9 (mean |d| 0.18-0.66 m), but 29 times on seed 8; the 7 x 7 default left it 5 and
-0 times on seeds 1-2 (mean |d| 1.3 and 1.8 m), 7 x 7 with the linear reward 2 and 1 times."""
+where the vehicle is, so it damps the swing a rear-axle offset alone cannot (measured through the
+two-PC loop against 7 lateral x 7 heading bins: docs/decisions.md)."""
 
 DEFAULT_REWARD = LateralRewardConfig(scale_m=1.5, exponent=1.0)
-"""Linear in |d|, -1 from 1.5 m (half a lane) outwards: measured on the lateral experiment
-(20,000 actions, gentle), the quadratic shape over the 3 m half width (r = 0.88 still at 0.74 m)
-left the greedy policy 0.74 m off the centre; this shape held 0.04 m."""
+"""Linear in |d|, -1 from 1.5 m (half a lane) outwards: the quadratic shape over the 3 m half
+width still pays 0.88 at 0.74 m, too little to pull the policy to the centre (docs/decisions.md,
+"the task reward")."""
 
 
 @dataclass(frozen=True)
-class LearnerConfig:
-    """Everything one learning System-PC needs. Loaded with `from_mapping` (TOML tables)."""
+class LearnerConfig(Config):
+    """Everything one learning System-PC needs, read from a ``[learner]`` table whose sub-tables
+    (``agent``, ``perception``, ``reward``, ``smoothness``) go on top of the defaults below."""
 
-    agent: AgentConfig = field(
-        default_factory=lambda: AgentConfig(
-            alpha=0.3, gamma=0.95, epsilon=0.1, k_share=5, epsilon_final=0.02, epsilon_decay_actions=8000
+    section: ClassVar[str] = "learner"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    agent: AgentConfig = setting(
+        factory=lambda: AgentConfig(
+            alpha=0.3,
+            gamma=0.95,
+            epsilon=0.1,
+            k_share=5,
+            epsilon_final=0.02,
+            epsilon_decay_actions=8000,
         )
     )
-    """Defaults chosen by measurement (notes in the README): gamma 0.95 looks ~20 frames (0.8 s)
-    ahead, enough to see where a heading leads; kNN value sharing over 5 neighbours spreads
-    what one situation learns to the adjacent ones; exploration falls from 0.1 to 0.02 over the
-    first 8,000 actions, so that what SARSA learns late is the value of driving nearly greedily
-    (in-process, 10,000 actions, seeds 1-12: the greedy policy kept the road in all 12, against
-    12 of 13 with a constant 0.1; through the loop seed 8 went from 29 departures to 0)."""
-    perception: PerceptionConfig = field(default_factory=lambda: PerceptionConfig(acsd=DEFAULT_ACSD))
-    reward: LateralRewardConfig = DEFAULT_REWARD
-    smoothness: SmoothnessConfig = field(default_factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250))
-    heading_weight: float = 0.0
+    """gamma 0.95 looks ~20 frames (0.8 s) ahead, enough to see where a heading leads; kNN value
+    sharing over 5 neighbours spreads what one situation learns to the adjacent ones; exploration
+    falls from 0.1 to 0.02 over the first 8,000 actions, so that what SARSA learns late is the
+    value of driving nearly greedily (the measurements: docs/decisions.md)."""
+    perception: PerceptionConfig = setting(factory=lambda: PerceptionConfig(acsd=DEFAULT_ACSD))
+    reward: LateralRewardConfig = setting(factory=lambda: DEFAULT_REWARD)
+    smoothness: SmoothnessConfig = setting(
+        factory=lambda: SmoothnessConfig(lam=0.1, min_count=3, every_actions=250)
+    )
+    heading_weight: float = setting(0.0, ge=0.0)
     """Weight of an optional driving-angle term of the reward: the reward drops by
     ``heading_weight * min(|heading| / heading_scale_rad, 1)^2``. 0 (default) = the paper's pure
-    lateral reward; with the situations above it needs no help. (With 7 lateral x 7 heading
-    situations and the quadratic reward, 1.0 made the vehicle leave the road ~7x less often.)"""
-    heading_scale_rad: float = 0.1
-    k_neighbours: int = 5
-    """Neighbours returned by the kNN search (logged; used for value sharing when agent.k_share > 1)."""
-    new_situation_radius: float = 0.5
-    """A situation vector farther than this (in bins) from every stored one becomes a new situation."""
-    situation_capacity: int = 100_000
-    seed: int = 0
+    lateral reward; with the situations above it needs no help (docs/decisions.md)."""
+    heading_scale_rad: float = setting(0.1, gt=0.0)
+    k_neighbours: int = setting(5, ge=1)
+    """Neighbours returned by the kNN search (logged; value sharing when agent.k_share > 1)."""
+    new_situation_radius: float = setting(0.5, ge=0.0)
+    """A situation vector farther than this (in bins) from every stored one is a new situation."""
+    situation_capacity: int = setting(100_000, ge=1)
+    seed: int = setting(0, ge=0)
 
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> LearnerConfig:
-        """Build from a [learner] table; the sub-tables go on top of the learner's defaults.
-
-        Every value is first checked against its field's type, sub-tables included
-        (`common.config_fields`), then the learner's own ranges: a bad one is a `ConfigError`
-        naming the field (``learner.perception.acsd.lateral_bins: expected an integer, got 'x'``).
-        """
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"learner: expected a table, got {shown(data)}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise ConfigError(f"learner: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
-        problem = table_problem(cls, data)
-        if problem is not None:
-            raise ConfigError(f"learner.{problem[0]}: {problem[1]}")
-        for name, check in _RANGES.items():
-            if name in data and (why := check(data[name])) is not None:
-                raise ConfigError(f"learner.{name}: {why}, got {data[name]!r}")
-        base = cls()
-        agent = AgentConfig.from_mapping({**base.agent.to_mapping(), **dict(data.get("agent", {}))})
-        smooth_map = dict(data.get("smoothness", {}))
-        smooth = SmoothnessConfig.from_mapping(smooth_map) if smooth_map else base.smoothness
-        return cls(
-            agent=agent,
-            perception=PerceptionConfig.from_mapping(_with_default_acsd(data.get("perception", {}))),
-            reward=_reward_from(data.get("reward", {}), base.reward),
-            smoothness=smooth,
-            k_neighbours=int(data.get("k_neighbours", base.k_neighbours)),
-            new_situation_radius=float(data.get("new_situation_radius", base.new_situation_radius)),
-            situation_capacity=int(data.get("situation_capacity", base.situation_capacity)),
-            seed=int(data.get("seed", base.seed)),
-            heading_weight=float(data.get("heading_weight", base.heading_weight)),
-            heading_scale_rad=float(data.get("heading_scale_rad", base.heading_scale_rad)),
-        )
-
-    def to_mapping(self) -> dict[str, Any]:
+    def knowledge_mapping(self) -> dict[str, Any]:
+        """What a knowledge base records of the learner that taught it (the situations' shape
+        is checked against it when the base is loaded again)."""
         return {
             "agent": self.agent.to_mapping(),
             "k_neighbours": self.k_neighbours,
@@ -132,42 +104,20 @@ class LearnerConfig:
         }
 
 
-_RANGES: dict[str, Callable[[Any], str | None]] = {
-    "heading_weight": lambda v: None if v >= 0 else "must be >= 0",
-    "heading_scale_rad": lambda v: None if v > 0 else "must be > 0",
-    "k_neighbours": lambda v: None if v >= 1 else "must be >= 1",
-    "new_situation_radius": lambda v: None if v >= 0 else "must be >= 0",
-    "situation_capacity": lambda v: None if v >= 1 else "must be >= 1",
-    "seed": lambda v: None if v >= 0 else "must be >= 0",
-}
-"""Ranges of `LearnerConfig`'s own scalar fields (the sub-configs check theirs), once typed."""
-
-
 def _granularity(acsd: Mapping[str, Any]) -> dict[str, Any]:
     """The ACSD settings that shape the situations: a dimension's range matters only when it has
     more than one bin, the position bins only when position rows are used."""
     out = dict(acsd)
-    for bins, span in (("lateral_bins", "lateral_range_m"), ("heading_bins", "heading_range_rad"), ("curvature_bins", "curvature_range_1pm")):
+    for bins, span in (
+        ("lateral_bins", "lateral_range_m"),
+        ("heading_bins", "heading_range_rad"),
+        ("curvature_bins", "curvature_range_1pm"),
+    ):
         if out.get(bins) == 1:
             out.pop(span, None)
     if out.get("position_rows") == 0:
         out.pop("position_bins", None)
     return out
-
-
-def _reward_from(table: Any, base: LateralRewardConfig) -> LateralRewardConfig:
-    """A [learner.reward] table on top of the learner's default reward shape."""
-    if not isinstance(table, Mapping):
-        return LateralRewardConfig.from_mapping(table)  # reports the type error
-    return LateralRewardConfig.from_mapping({**base.__dict__, **dict(table)})
-
-
-def _with_default_acsd(perception: Any) -> Any:
-    """A [learner.perception] table whose acsd settings go on top of `DEFAULT_ACSD`."""
-    if not isinstance(perception, Mapping) or not isinstance(perception.get("acsd", {}), Mapping):
-        return perception  # PerceptionConfig.from_mapping reports the type error
-    acsd = {**DEFAULT_ACSD.__dict__, **dict(perception.get("acsd", {}))}
-    return {**dict(perception), "acsd": acsd}
 
 
 @dataclass(frozen=True)
@@ -223,7 +173,12 @@ class Learner:
         self.perception = Perception(cfg.perception)
         dim = cfg.perception.acsd.dim
         self.situations = SituationDatabase(
-            SituationConfig(dim=dim, capacity=cfg.situation_capacity, new_radius=cfg.new_situation_radius, n_actions=cfg.agent.n_actions)
+            SituationConfig(
+                dim=dim,
+                capacity=cfg.situation_capacity,
+                new_radius=cfg.new_situation_radius,
+                n_actions=cfg.agent.n_actions,
+            )
         )
         self.tracker = SmoothnessTracker(cfg.smoothness)
         rng = rng if rng is not None else np.random.default_rng(cfg.seed)
@@ -237,13 +192,19 @@ class Learner:
     # -- persistence ----------------------------------------------------------------------------
     def _restore(self, snapshot: KnowledgeSnapshot, rng: np.random.Generator) -> None:
         stored_acsd = snapshot.config.get("learner", {}).get("acsd")
-        if stored_acsd is not None and _granularity(stored_acsd) != _granularity(self.config.perception.acsd.__dict__):
+        if stored_acsd is not None and _granularity(stored_acsd) != _granularity(
+            self.config.perception.acsd.__dict__
+        ):
             raise KnowledgeError(
                 "the knowledge base was learned with another situation granularity "
                 f"({stored_acsd}); use the same perception.acsd settings"
             )
         self.agent = restore_agent(snapshot, rng, config=self.config.agent, learn=self.learn)
-        sit = {k[len(_SITUATIONS_PREFIX) :]: v for k, v in snapshot.arrays.items() if k.startswith(_SITUATIONS_PREFIX)}
+        sit = {
+            k[len(_SITUATIONS_PREFIX) :]: v
+            for k, v in snapshot.arrays.items()
+            if k.startswith(_SITUATIONS_PREFIX)
+        }
         if sit:
             self.situations = SituationDatabase.from_arrays(sit, self.situations.config)
         if any(k.startswith("marks.") for k in snapshot.arrays):
@@ -261,7 +222,7 @@ class Learner:
         return agent_snapshot(
             self.agent,
             seed=self.config.seed,
-            config={"learner": self.config.to_mapping()},
+            config={"learner": self.config.knowledge_mapping()},
             metadata=dict(metadata or {}),
             situations=self.situations.vectors.astype(np.float32) if n else None,
             situation_actions=self.situations.last_action.astype(np.int16) if n else None,
@@ -273,7 +234,9 @@ class Learner:
     # -- stepping -------------------------------------------------------------------------------
     def end_episode(self, final_reward: float | None = None) -> None:
         """The simulator restarted: close the pending transition (terminal) and forget the frame."""
-        self.agent.end_episode(self.config.reward.lost_penalty if final_reward is None else final_reward)
+        self.agent.end_episode(
+            self.config.reward.lost_penalty if final_reward is None else final_reward
+        )
         self.perception.reset()
 
     def truncate_episode(self) -> None:
@@ -281,7 +244,9 @@ class Learner:
         self.agent.truncate_episode()
         self.perception.reset()
 
-    def step(self, image: NDArray[Any], *, episode_start: bool = False, travel_m: float | None = None) -> LearnerStep:
+    def step(
+        self, image: NDArray[Any], *, episode_start: bool = False, travel_m: float | None = None
+    ) -> LearnerStep:
         """One image in, one of the 11 steering commands out (and learning on the way)."""
         t0 = time.perf_counter()
         if episode_start and self.agent.pending is not None:
@@ -290,7 +255,9 @@ class Learner:
         acsd = res.acsd
         t1 = time.perf_counter()
         vector = acsd.situation_vector(self.config.perception.acsd)
-        match = self.situations.match(vector, self.config.k_neighbours, grow=self.learn or len(self.situations) == 0)
+        match = self.situations.match(
+            vector, self.config.k_neighbours, grow=self.learn or len(self.situations) == 0
+        )
         t2 = time.perf_counter()
         reward = self.reward(acsd) if self.agent.pending is not None else None
         neighbours = match.neighbours if self.config.agent.k_share > 1 else None
@@ -301,7 +268,9 @@ class Learner:
             self.tracker.observe(self.steps, self.agent.table.q, self.agent.table.counts)
         t3 = time.perf_counter()
         timings = {f"perception_{k}": v * 1e3 for k, v in res.timings_s.items() if k != "total"}
-        timings.update({"perception": (t1 - t0) * 1e3, "knn": (t2 - t1) * 1e3, "agent": (t3 - t2) * 1e3})
+        timings.update(
+            {"perception": (t1 - t0) * 1e3, "knn": (t2 - t1) * 1e3, "agent": (t3 - t2) * 1e3}
+        )
         return LearnerStep(
             action=int(action),
             state=int(match.state),

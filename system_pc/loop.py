@@ -15,32 +15,40 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from bridge.can_bus import free_port
+from common.config import Config, setting
+from system_pc.errors import ConfigError
 from system_pc.launcher import LaunchError, ManagedProcess
 
 
 @dataclass(frozen=True)
-class LoopConfig:
-    actions: int = 3000
+class LoopConfig(Config):
+    """What `rlsteer loop` runs: the budget, the course, the links' ports (0 = any free one)
+    and where the run's files go."""
+
+    section: ClassVar[str] = "loop"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    actions: int = setting(3000, ge=1)
     track: str = "gentle"
     vehicle: str = "compact"
     noise: str = "svideo"
-    mode: str = "lockstep"
-    seed: int = 0
+    mode: str = setting("lockstep", choices=("lockstep", "realtime"))
+    seed: int = setting(0, ge=0)
     run_dir: Path = Path("runs/latest")
     knowledge: Path | None = None
     rerun: bool = True
     rerun_connect: str | None = None
-    zenoh_port: int = 0
-    can_port: int = 0
-    corrupt_fraction: float = 0.0
-    rt_priority: int = 0
+    zenoh_port: int = setting(0, ge=0, le=65535)
+    can_port: int = setting(0, ge=0, le=65535)
+    corrupt_fraction: float = setting(0.0, ge=0.0, le=1.0)
+    rt_priority: int = setting(0, ge=0, le=99)
     """> 0: both PCs run under SCHED_FIFO at this priority (`common.realtime`)."""
     extra_system_args: tuple[str, ...] = ()
     extra_simulator_args: tuple[str, ...] = ()
-    ready_timeout_s: float = 60.0
+    ready_timeout_s: float = setting(60.0, gt=0.0)
 
 
 def _bin(name: str) -> list[str]:
@@ -51,11 +59,17 @@ def _bin(name: str) -> list[str]:
     found = shutil.which(name)
     if found:
         return [found]
-    module = {"converter-box": "bridge.converter_box", "simulator-pc": "simulator_pc.cli", "system-pc": "system_pc.cli"}[name]
+    module = {
+        "converter-box": "bridge.converter_box",
+        "simulator-pc": "simulator_pc.cli",
+        "system-pc": "system_pc.cli",
+    }[name]
     return [sys.executable, "-m", module]
 
 
-def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str) -> dict[str, list[str]]:
+def commands(
+    cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str
+) -> dict[str, list[str]]:
     """The three command lines (the same as docker-compose.yml's, with loopback endpoints)."""
     run = cfg.run_dir
     zenoh = f"tcp/127.0.0.1:{zenoh_port}"
@@ -63,7 +77,12 @@ def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str)
     rr_sim: list[str] = []
     rr_sys: list[str] = []
     if cfg.rerun:
-        rr_sim = ["--rerun-save", str(run / "run.simulator.rrd"), "--rerun-recording-id", recording_id]
+        rr_sim = [
+            "--rerun-save",
+            str(run / "run.simulator.rrd"),
+            "--rerun-recording-id",
+            recording_id,
+        ]
         rr_sys = ["--rerun-save", str(run / "run.system.rrd"), "--rerun-recording-id", recording_id]
     if cfg.rerun_connect:
         rr_sim += ["--rerun-connect", cfg.rerun_connect, "--rerun-recording-id", recording_id]
@@ -71,15 +90,46 @@ def commands(cfg: LoopConfig, zenoh_port: int, can_port: int, recording_id: str)
     knowledge = cfg.knowledge or (run / "knowledge.db")
     rt = [f"--rt-priority={cfg.rt_priority}"] if cfg.rt_priority else []
     return {
-        "converter-box": _bin("converter-box") + ["--host", "127.0.0.1", "--port", str(can_port), "--log", str(run / "can.log"), "--json", *rt],
-        "simulator-pc": _bin("simulator-pc") + [
-            "run", f"--mode={cfg.mode}", f"--track={cfg.track}", f"--vehicle={cfg.vehicle}",
-            f"--noise={cfg.noise}", f"--seed={cfg.seed}", f"--zenoh-listen={zenoh}",
-            f"--corrupt-fraction={cfg.corrupt_fraction}", "--json", *can, *rr_sim, *rt, *cfg.extra_simulator_args,
+        "converter-box": _bin("converter-box")
+        + [
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(can_port),
+            "--log",
+            str(run / "can.log"),
+            "--json",
+            *rt,
         ],
-        "system-pc": _bin("system-pc") + [
-            "run", "--video=zenoh", f"--zenoh-connect={zenoh}", f"--knowledge={knowledge}",
-            f"--max-actions={cfg.actions}", f"--seed={cfg.seed}", "--json", *can, *rr_sys, *rt, *cfg.extra_system_args,
+        "simulator-pc": _bin("simulator-pc")
+        + [
+            "run",
+            f"--mode={cfg.mode}",
+            f"--track={cfg.track}",
+            f"--vehicle={cfg.vehicle}",
+            f"--noise={cfg.noise}",
+            f"--seed={cfg.seed}",
+            f"--zenoh-listen={zenoh}",
+            f"--corrupt-fraction={cfg.corrupt_fraction}",
+            "--json",
+            *can,
+            *rr_sim,
+            *rt,
+            *cfg.extra_simulator_args,
+        ],
+        "system-pc": _bin("system-pc")
+        + [
+            "run",
+            "--video=zenoh",
+            f"--zenoh-connect={zenoh}",
+            f"--knowledge={knowledge}",
+            f"--max-actions={cfg.actions}",
+            f"--seed={cfg.seed}",
+            "--json",
+            *can,
+            *rr_sys,
+            *rt,
+            *cfg.extra_system_args,
         ],
     }
 
@@ -89,7 +139,7 @@ def run_loop(cfg: LoopConfig, *, progress: bool = False) -> dict[str, Any]:
     cfg.run_dir.mkdir(parents=True, exist_ok=True)
     zport = cfg.zenoh_port or free_port()
     cport = cfg.can_port or free_port()
-    from bridge.runlog import new_recording_id
+    from bridge.runlog.config import new_recording_id
 
     recording_id = new_recording_id()
     cmds = commands(cfg, zport, cport, recording_id)
@@ -97,7 +147,9 @@ def run_loop(cfg: LoopConfig, *, progress: bool = False) -> dict[str, Any]:
     procs: dict[str, ManagedProcess] = {}
     t0 = time.monotonic()
     try:
-        procs["converter-box"] = ManagedProcess("converter-box", cmds["converter-box"], log_dir=logs)
+        procs["converter-box"] = ManagedProcess(
+            "converter-box", cmds["converter-box"], log_dir=logs
+        )
         procs["converter-box"].wait_for_line("converter-box ready", cfg.ready_timeout_s)
         procs["simulator-pc"] = ManagedProcess("simulator-pc", cmds["simulator-pc"], log_dir=logs)
         procs["simulator-pc"].wait_for_line("simulator-pc ready", cfg.ready_timeout_s)
@@ -106,7 +158,9 @@ def run_loop(cfg: LoopConfig, *, progress: bool = False) -> dict[str, Any]:
         t_ready = time.monotonic()
         code = _wait_with_progress(procs["system-pc"], cfg.actions, progress)
         if code != 0:
-            raise LaunchError(f"system-pc exited with code {code}{procs['system-pc']._stderr_tail()}")
+            raise LaunchError(
+                f"system-pc exited with code {code}{procs['system-pc']._stderr_tail()}"
+            )
     finally:
         for name in ("simulator-pc", "converter-box", "system-pc"):
             if name in procs:
@@ -164,7 +218,7 @@ def _merge_rerun(run_dir: Path) -> str | None:
     parts = [p for p in (run_dir / "run.simulator.rrd", run_dir / "run.system.rrd") if p.exists()]
     if not parts:
         return None
-    from bridge.runlog import merge_parts
+    from bridge.runlog.merge import merge_parts
 
     out = run_dir / "run.rrd"
     merge_parts(parts, out)
@@ -182,11 +236,15 @@ def _fmt(value: Any, digits: int = 2) -> str:
 def print_summary(summary: dict[str, Any], as_json: bool) -> None:
     s = summary
     print(
-        f"rlsteer loop: {s['actions']} actions in {_fmt(s['wall_s'], 1)} s ({_fmt(s['actions_per_s'], 1)} actions/s), "
-        f"latency frame->command p50/p99 {_fmt(s['latency_frame_to_command_ms_p50'])}/{_fmt(s['latency_frame_to_command_ms_p99'])} ms, "
-        f"video drops {_fmt(s['video_drops'])}, corrupt frames {_fmt(s['video_corrupt_rejected'])}, "
+        f"rlsteer loop: {s['actions']} actions in {_fmt(s['wall_s'], 1)} s "
+        f"({_fmt(s['actions_per_s'], 1)} actions/s), "
+        f"latency frame->command p50/p99 {_fmt(s['latency_frame_to_command_ms_p50'])}/"
+        f"{_fmt(s['latency_frame_to_command_ms_p99'])} ms, "
+        f"video drops {_fmt(s['video_drops'])}, "
+        f"corrupt frames {_fmt(s['video_corrupt_rejected'])}, "
         f"CAN rejects {_fmt(s['can_rejected_by_eps'])}, Smoothness {_fmt(s['smoothness'], 3)}, "
-        f"mean |lateral| {_fmt(s['mean_abs_lateral_offset_m'])} m, laps {_fmt(s['laps'])}, episodes {_fmt(s['episodes'])}, "
+        f"mean |lateral| {_fmt(s['mean_abs_lateral_offset_m'])} m, laps {_fmt(s['laps'])}, "
+        f"episodes {_fmt(s['episodes'])}, "
         f"situations {_fmt(s['situations'])}"
     )
     if s.get("rerun"):

@@ -27,12 +27,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
-    from bridge.runlog import RunLog
+    from bridge.runlog.log import RunLog
 
 from bridge.errors import FrameError
 from common.config_fields import shown
 from common.node import request_scheduling, run_node
 from common.realtime import priority_arg
+from system_pc.episodes import EpisodeTracker
 from system_pc.errors import ConfigError, PerceptionInputError
 
 NEUTRAL_COMMAND = 5
@@ -48,7 +49,7 @@ class BackgroundCheckpointer:
     """
 
     def __init__(self, path: Path, snapshot_fn: Any, every_actions: int) -> None:
-        from system_pc.learning.knowledge import Checkpointer
+        from system_pc.learning.checkpoint import Checkpointer
 
         self.snapshot_fn = snapshot_fn
         self.every_actions = max(1, int(every_actions))
@@ -68,7 +69,9 @@ class BackgroundCheckpointer:
 
     def step(self) -> None:
         self._since += 1
-        if self._since < self.every_actions or (self._thread is not None and self._thread.is_alive()):
+        if self._since < self.every_actions or (
+            self._thread is not None and self._thread.is_alive()
+        ):
             return
         self._since = 0
         self._pending = self.snapshot_fn()
@@ -110,14 +113,18 @@ def load_learner_config(
         if not isinstance(learner_table, Mapping):
             raise ConfigError(f"{path}: learner: expected a table, got {shown(learner_table)}")
         table = dict(learner_table)
-    overrides = {k: v for k, v in (("alpha", alpha), ("gamma", gamma), ("epsilon", epsilon)) if v is not None}
+    overrides = {
+        k: v for k, v in (("alpha", alpha), ("gamma", gamma), ("epsilon", epsilon)) if v is not None
+    }
     agent_table = table.get("agent", {})
     if overrides and isinstance(agent_table, Mapping):  # a non-table is reported by from_mapping
         table["agent"] = {**dict(agent_table), **overrides}
     if seed is not None:
         table["seed"] = seed
     try:  # the command line's values alone first, so a bad one is not blamed on the file
-        LearnerConfig.from_mapping({"agent": overrides, **({"seed": seed} if seed is not None else {})})
+        LearnerConfig.from_mapping(
+            {"agent": overrides, **({"seed": seed} if seed is not None else {})}
+        )
     except ValueError as exc:
         raise ConfigError(f"command line: {exc}") from exc
     try:
@@ -143,10 +150,9 @@ class SystemPc:
         self.stop_requested = False
         self.actions = 0
         self.neutral_sent = 0
-        self.states_late = 0
         self.frames_ok = 0
         self.corrupt = 0
-        self.restarts_seen = 0
+        self.episodes = EpisodeTracker()  # episode starts, late states, simulator restarts
         self.unusable = 0
         self.resumed_updates = 0
         self.resumed_situations = 0
@@ -167,13 +173,19 @@ class SystemPc:
         path = Path(a.knowledge) if a.knowledge else None
         if path is not None and path.exists():
             snapshot = load_knowledge(path)  # KnowledgeError for a damaged file: never overwritten
-        config = load_learner_config(a.config, seed=a.seed, alpha=a.alpha, gamma=a.gamma, epsilon=a.epsilon)
-        learner = Learner(config, np.random.default_rng(config.seed), snapshot=snapshot, learn=not a.no_learn)
+        config = load_learner_config(
+            a.config, seed=a.seed, alpha=a.alpha, gamma=a.gamma, epsilon=a.epsilon
+        )
+        learner = Learner(
+            config, np.random.default_rng(config.seed), snapshot=snapshot, learn=not a.no_learn
+        )
         self.resumed_updates = int(snapshot.counts.sum()) if snapshot is not None else 0
         self.resumed_situations = snapshot.n_states if snapshot is not None else 0
         checkpointer = None
         if path is not None and not a.no_learn:
-            checkpointer = BackgroundCheckpointer(path, learner.snapshot, every_actions=a.checkpoint_every)
+            checkpointer = BackgroundCheckpointer(
+                path, learner.snapshot, every_actions=a.checkpoint_every
+            )
         return learner, checkpointer
 
     def run(self) -> dict[str, Any]:
@@ -185,22 +197,24 @@ class SystemPc:
 
         a = self.args
         learner, checkpointer = self._open_learner()
-        zcfg = ZenohConfig(connect=tuple(a.zenoh_connect), allow_remote=a.zenoh_allow_remote) if a.video == "zenoh" else None
+        zcfg = None
+        if a.video == "zenoh":
+            zcfg = ZenohConfig(connect=tuple(a.zenoh_connect), allow_remote=a.zenoh_allow_remote)
         t_start = time.monotonic()
-        last_seq: int | None = None
+        episodes = self.episodes
         last_status = 0.0
         with (
-            open_frame_source(a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record, gray=True) as source,
+            open_frame_source(
+                a.video, vehicle_id=a.vehicle_id, zenoh=zcfg, record=a.record, gray=True
+            ) as source,
             opened_bus(self.can_config) as bus,  # one CAN connection for both directions
             SteeringSender(bus) as sender,
             VehicleStateReceiver(bus) as states,
         ):
             print(f"system-pc ready video={a.video} can={self.can_config.description}", flush=True)
-            episode_start = True
-            reset_seqs: set[int] = set()  # low 16 bits of frames that start a new episode
-            speed_mps: float | None = None  # from VEHICLE_STATE: the distance driven per frame helps perception
+            # from VEHICLE_STATE: the distance driven per frame helps perception
+            speed_mps: float | None = None
             last_sim_time: float | None = None
-            latest_state_seq: int | None = None
             while not self.stop_requested and (a.max_actions <= 0 or self.actions < a.max_actions):
                 try:
                     frame = source.read(timeout_s=a.frame_timeout_s)
@@ -214,27 +228,19 @@ class SystemPc:
                 t_state = time.perf_counter()
                 deadline = t_state + STATE_WAIT_S
                 while True:
-                    target = None if frame is None else frame.header.seq & 0xFFFF
-                    # no VEHICLE_STATE ever (a real vehicle or framegrabber without one): no wait
-                    have = target is None or latest_state_seq is None or (latest_state_seq - target) % 0x10000 < 0x8000
+                    have = frame is None or episodes.has_state_for(frame.header.seq)
                     remaining = deadline - time.perf_counter()
                     for st in states.poll(0.0 if have or remaining <= 0 else remaining):
-                        latest_state_seq = st.frame_seq & 0xFFFF
+                        episodes.on_state(st.frame_seq, st.episode_reset)
                         speed_mps = st.speed_mps
-                        if st.episode_reset:
-                            reset_seqs.add(latest_state_seq)
                     if have:
                         break
                     if remaining <= 0:
-                        self.states_late += 1  # counted; the frame is taken as it is
+                        episodes.state_late()  # counted; the frame is taken as it is
                         break
                 if frame is not None:
                     self.stage_ms["state_wait"].append((time.perf_counter() - t_state) * 1e3)
-                if frame is not None and (frame.header.seq & 0xFFFF) in reset_seqs:
-                    reset_seqs.discard(frame.header.seq & 0xFFFF)
-                    episode_start = True
-                if len(reset_seqs) > 64:
-                    reset_seqs.clear()  # flags of frames that never arrived (dropped)
+                episodes.take_frame(None if frame is None else frame.header.seq)
 
                 now = time.monotonic()
                 if now - last_status >= 0.5:
@@ -242,20 +248,23 @@ class SystemPc:
                     last_status = now
                 if frame is None:
                     # frames stopped: keep the EPS fed with neutral steering
+                    last_seq = episodes.last_answered
                     sender.send(NEUTRAL_COMMAND, last_seq if last_seq is not None else 0)
                     self.neutral_sent += 1
                     continue
                 seq = frame.header.seq
-                if last_seq is not None and seq < last_seq:
-                    self.restarts_seen += 1  # the simulator restarted its numbering
-                    episode_start = True
+                if episodes.restarted(seq):  # the simulator restarted its numbering
                     learner.end_episode(None)
                 t0 = time.perf_counter()
                 try:
                     dt = None if last_sim_time is None else frame.header.sim_time_s - last_sim_time
-                    travel = speed_mps * dt if speed_mps is not None and dt is not None and 0.0 < dt < 1.0 else None
+                    travel = None
+                    if speed_mps is not None and dt is not None and 0.0 < dt < 1.0:
+                        travel = speed_mps * dt
                     last_sim_time = frame.header.sim_time_s
-                    step = learner.step(frame.image, episode_start=episode_start, travel_m=travel)
+                    step = learner.step(
+                        frame.image, episode_start=episodes.starts_episode, travel_m=travel
+                    )
                 except PerceptionInputError:
                     self.unusable += 1  # wrong size or channels: counted, steering stays neutral
                     sender.send(NEUTRAL_COMMAND, seq)
@@ -265,9 +274,9 @@ class SystemPc:
                 t1 = time.perf_counter()
                 self.stage_ms["can_send"].append((t1 - t_send) * 1e3)
                 if frame.recv_time_ns:
-                    self.stage_ms["received_to_command"].append((time.time_ns() - frame.recv_time_ns) / 1e6)
-                episode_start = False
-                last_seq = seq
+                    received_ms = (time.time_ns() - frame.recv_time_ns) / 1e6
+                    self.stage_ms["received_to_command"].append(received_ms)
+                episodes.answered(seq)
                 self.actions += 1
                 self.frames_ok += 1
                 if step.reward is not None:
@@ -290,7 +299,7 @@ class SystemPc:
         return self.summary(learner, wall, stats)
 
     def _log(self, frame: Any, step: Any, learner: Any) -> None:
-        from bridge.runlog import Entities
+        from bridge.runlog.entities import Entities
 
         rl = self.runlog
         assert rl is not None  # called only with a run log
@@ -308,7 +317,11 @@ class SystemPc:
         if step.acsd is not None:
             rl.vector(Entities.ACSD, step.acsd)
         if step.neighbours:
-            rl.neighbours(Entities.NEIGHBOURS, [i for i, _ in step.neighbours], [d for _, d in step.neighbours])
+            rl.neighbours(
+                Entities.NEIGHBOURS,
+                [i for i, _ in step.neighbours],
+                [d for _, d in step.neighbours],
+            )
         rl.scalars(step.timings_ms, prefix=Entities.LATENCY)
         rl.q_table(Entities.Q_TABLE, learner.agent.table.q, learner.agent.table.counts)
         if self.actions % 200 == 0:
@@ -324,12 +337,12 @@ class SystemPc:
             "actions_per_s": round(self.actions / wall_s, 1) if wall_s > 0 else None,
             "learn": not self.args.no_learn,
             "neutral_commands_sent": self.neutral_sent,
-            "vehicle_states_late": self.states_late,
+            "vehicle_states_late": self.episodes.states_late,
             "video_received": getattr(stats, "received", None),
             "video_dropped": getattr(stats, "dropped", None),
             "video_gaps": getattr(stats, "gaps", None),
             "video_corrupt": self.corrupt + int(getattr(stats, "corrupt", 0) or 0),
-            "simulator_restarts_seen": self.restarts_seen,
+            "simulator_restarts_seen": self.episodes.restarts,
             "unusable_frames": self.unusable,
             "mean_reward": round(self._reward_sum / self._reward_n, 4) if self._reward_n else None,
             "situations": learner.agent.table.n_states,
@@ -345,29 +358,70 @@ class SystemPc:
 
 def build_parser() -> argparse.ArgumentParser:
     from bridge.can_bus import add_can_arguments
-    from bridge.runlog import RunLogConfig
+    from bridge.runlog.config import RunLogConfig
 
-    p = argparse.ArgumentParser(prog="system-pc", description="The System-PC: learns to steer from the camera picture.")
+    p = argparse.ArgumentParser(
+        prog="system-pc", description="The System-PC: learns to steer from the camera picture."
+    )
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("run", help="perception -> situation -> agent -> CAN, on a frame source")
-    r.add_argument("--config", help="TOML file with a [learner] table (agent, perception, reward, ...)")
-    r.add_argument("--video", default="zenoh", help="zenoh (default), v4l2:///dev/videoN?width=..&fps=.., file://PATH, replay://PATH")
-    r.add_argument("--zenoh-connect", action="append", default=None, help="zenoh endpoint of the Simulator-PC (repeatable), default tcp/127.0.0.1:7447")
-    r.add_argument("--zenoh-allow-remote", action="store_true", help="allow non-loopback zenoh endpoints (two hosts)")
+    r.add_argument(
+        "--config", help="TOML file with a [learner] table (agent, perception, reward, ...)"
+    )
+    r.add_argument(
+        "--video",
+        default="zenoh",
+        help="zenoh (default), v4l2:///dev/videoN?width=..&fps=.., file://PATH, replay://PATH",
+    )
+    r.add_argument(
+        "--zenoh-connect",
+        action="append",
+        default=None,
+        help="zenoh endpoint of the Simulator-PC (repeatable), default tcp/127.0.0.1:7447",
+    )
+    r.add_argument(
+        "--zenoh-allow-remote",
+        action="store_true",
+        help="allow non-loopback zenoh endpoints (two hosts)",
+    )
     r.add_argument("--vehicle-id", default="ego")
     r.add_argument("--knowledge", help="knowledge base (SQLite) to resume from and checkpoint to")
     r.add_argument("--checkpoint-every", type=int, default=5000, help="checkpoint every N actions")
-    r.add_argument("--max-actions", type=int, default=0, help="stop after N actions (0 = until signalled)")
-    r.add_argument("--no-learn", action="store_true", help="evaluate a learned knowledge base greedily")
+    r.add_argument(
+        "--max-actions", type=int, default=0, help="stop after N actions (0 = until signalled)"
+    )
+    r.add_argument(
+        "--no-learn", action="store_true", help="evaluate a learned knowledge base greedily"
+    )
     r.add_argument("--alpha", type=float)
     r.add_argument("--gamma", type=float)
     r.add_argument("--epsilon", type=float)
-    r.add_argument("--seed", type=int, default=None, help="learner seed (default: the config file's, else 0)")
-    r.add_argument("--progress-every", type=int, default=250, help="print 'progress N' every N actions")
-    r.add_argument("--frame-timeout-s", type=float, default=0.04, help="wait this long for a frame before sending neutral")
-    r.add_argument("--record", type=Path, help="record the arriving video (JPEG + headers) for `rlsteer replay`")
-    r.add_argument("--rt-priority", type=priority_arg, default=0, metavar="PRIO", help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), for real-time mode on a loaded host; 0 = default policy")
+    r.add_argument(
+        "--seed", type=int, default=None, help="learner seed (default: the config file's, else 0)"
+    )
+    r.add_argument(
+        "--progress-every", type=int, default=250, help="print 'progress N' every N actions"
+    )
+    r.add_argument(
+        "--frame-timeout-s",
+        type=float,
+        default=0.04,
+        help="wait this long for a frame before sending neutral",
+    )
+    r.add_argument(
+        "--record",
+        type=Path,
+        help="record the arriving video (JPEG + headers) for `rlsteer replay`",
+    )
+    r.add_argument(
+        "--rt-priority",
+        type=priority_arg,
+        default=0,
+        metavar="PRIO",
+        help="run under SCHED_FIFO at this priority (1..99; needs root or CAP_SYS_NICE), "
+        "for real-time mode on a loaded host; 0 = default policy",
+    )
     r.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     add_can_arguments(r)
     RunLogConfig.add_arguments(r)
@@ -380,17 +434,23 @@ def run_command(args: argparse.Namespace) -> int:
     if args.zenoh_connect is None:
         args.zenoh_connect = ["tcp/127.0.0.1:7447"]
     can_config = config_from_args(args)
-    request_scheduling("system-pc", args.rt_priority)  # before any link opens: their threads inherit it
-    from bridge.runlog import RunLog, RunLogConfig
+    request_scheduling(
+        "system-pc", args.rt_priority
+    )  # before any link opens: their threads inherit it
+    from bridge.runlog.config import RunLogConfig
+    from bridge.runlog.log import RunLog
 
     rcfg = RunLogConfig.from_args(args, role="system")
     runlog = RunLog(rcfg) if rcfg.active else None
     if runlog is not None:
         runlog.send_blueprint()
     return run_node(
-        SystemPc(args, can_config, runlog), runlog, json_out=args.json,
+        SystemPc(args, can_config, runlog),
+        runlog,
+        json_out=args.json,
         line=lambda s: (
-            f"system-pc: {s['actions']} actions in {s['wall_s']} s ({s['actions_per_s']} actions/s), "
-            f"{s['situations']} situations, {s['video_corrupt']} corrupt frames, Smoothness {s['smoothness']}"
+            f"system-pc: {s['actions']} actions in {s['wall_s']} s "
+            f"({s['actions_per_s']} actions/s), {s['situations']} situations, "
+            f"{s['video_corrupt']} corrupt frames, Smoothness {s['smoothness']}"
         ),
     )

@@ -35,14 +35,26 @@ def replay(
     config: Path | None = None,
 ) -> dict[str, Any]:
     if save_to is not None and learn and save_to.exists() and not overwrite:
-        same = knowledge is not None and knowledge.exists() and save_to.resolve() == knowledge.resolve()
+        same = (
+            knowledge is not None
+            and knowledge.exists()
+            and save_to.resolve() == knowledge.resolve()
+        )
         if not same:  # learning on from a base and saving it back is resuming it
-            raise KnowledgeError(f"{save_to}: exists; a replay does not replace a knowledge base unless --overwrite is given")
+            raise KnowledgeError(
+                f"{save_to}: exists; a replay does not replace a knowledge base "
+                "unless --overwrite is given"
+            )
     snapshot = load_knowledge(knowledge) if knowledge is not None else None
     from system_pc.process import load_learner_config
 
     # the same [learner] table the recorded System-PC ran with (`system-pc run --config`)
-    learner = Learner(load_learner_config(config, seed=seed), np.random.default_rng(seed), snapshot=snapshot, learn=learn)
+    learner = Learner(
+        load_learner_config(config, seed=seed),
+        np.random.default_rng(seed),
+        snapshot=snapshot,
+        learn=learn,
+    )
     digest = hashlib.sha256()
     actions: list[int] = []
     unusable = 0
@@ -71,7 +83,9 @@ def replay(
         "recording": str(recording),
         "frames": len(actions),
         "actions_sha256": digest.hexdigest(),
-        "action_histogram": np.bincount(np.asarray(actions, dtype=np.int64), minlength=11).tolist() if actions else [0] * 11,
+        "action_histogram": np.bincount(np.asarray(actions, dtype=np.int64), minlength=11).tolist()
+        if actions
+        else [0] * 11,
         "unusable_frames": unusable,
         "corrupt_records": getattr(stats, "corrupt", 0),
         "truncated": truncated,  # the recording ended inside a record (a writer that was killed)

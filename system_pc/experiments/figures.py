@@ -46,8 +46,16 @@ def _surface(ax: Any, z: np.ndarray, title: str, labels: Sequence[str] | None) -
         lo = float(np.nanmin(z))
         hi = float(np.nanmax(z))
         ax.plot_surface(
-            xx, yy, zz, cmap="viridis", vmin=lo, vmax=hi if hi > lo else lo + 1e-9,
-            linewidth=0.2, edgecolor="k", rstride=1, cstride=1,
+            xx,
+            yy,
+            zz,
+            cmap="viridis",
+            vmin=lo,
+            vmax=hi if hi > lo else lo + 1e-9,
+            linewidth=0.2,
+            edgecolor="k",
+            rstride=1,
+            cstride=1,
         )
     ok = np.isfinite(z)
     if ok.any():
@@ -105,8 +113,13 @@ def plot_series(
         if smooth_window > 1 and y.size > smooth_window:
             ax.plot(x, y, lw=0.4, alpha=0.35, color=f"C{i}")
             kernel = np.ones(smooth_window) / smooth_window
-            ax.plot(x[smooth_window - 1 :], np.convolve(y, kernel, mode="valid"), lw=1.2,
-                    color=f"C{i}", label=f"{label} (running mean of {smooth_window})")
+            ax.plot(
+                x[smooth_window - 1 :],
+                np.convolve(y, kernel, mode="valid"),
+                lw=1.2,
+                color=f"C{i}",
+                label=f"{label} (running mean of {smooth_window})",
+            )
         else:
             ax.plot(x, y, lw=1.0, color=f"C{i}", label=label)
     ax.set_xlabel("actions")
@@ -136,13 +149,19 @@ def plot_counts(
         if c.size == 0:
             ax.set_title(f"{label}: empty", fontsize=9)
             continue
-        img = ax.imshow(np.ma.masked_less(c, 1), aspect="auto", origin="lower",
-                        norm=LogNorm(vmin=1, vmax=max(vmax, 2)), cmap="magma_r",
-                        extent=(0.5, c.shape[1] + 0.5, -0.5, c.shape[0] - 0.5))
+        img = ax.imshow(
+            np.ma.masked_less(c, 1),
+            aspect="auto",
+            origin="lower",
+            norm=LogNorm(vmin=1, vmax=max(vmax, 2)),
+            cmap="magma_r",
+            extent=(0.5, c.shape[1] + 0.5, -0.5, c.shape[0] - 0.5),
+        )
         rare = c < min_count
         ys, xs = np.nonzero(rare)
-        ax.scatter(xs + 1, ys, marker="x", s=8, c="tab:blue", lw=0.6,
-                   label=f"< {min_count} updates")
+        ax.scatter(
+            xs + 1, ys, marker="x", s=8, c="tab:blue", lw=0.6, label=f"< {min_count} updates"
+        )
         ax.set_xlabel("action")
         ax.set_ylabel("situation")
         ax.set_title(label, fontsize=9)

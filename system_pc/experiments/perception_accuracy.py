@@ -18,8 +18,8 @@ the road is not found or its lateral offset is off by more than ``GROSS_ERROR_M`
 This module imports the simulator: it is test and benchmark tooling, never used by the
 System-PC at run time (which knows its camera only through `CameraModel`).
 
-CLI (`python -m system_pc.experiments.perception_accuracy --help`) prints the figures; ``--json`` adds a
-machine-readable last line.
+CLI (`python -m system_pc.experiments.perception_accuracy --help`) prints the figures;
+``--json`` adds a machine-readable last line.
 """
 
 from __future__ import annotations
@@ -32,20 +32,24 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from bridge.frame import decode_jpeg, encode_jpeg
-from bridge.noise import AnalogLink, NoiseConfig
+from bridge.noise.config import NoiseConfig
+from bridge.noise.link import AnalogLink
+from common.config import Config, setting
 from simulator_pc.baseline import PurePursuit
 from simulator_pc.camera import CameraConfig, MarkTruth
 from simulator_pc.road import BUILTIN_TRACKS, Road, builtin_track
 from simulator_pc.simulation import Simulation, Telemetry
 from simulator_pc.vehicle import PRESETS
+from system_pc.errors import ConfigError
 from system_pc.perception.calibration import CalibrationFrame, calibrate_homography
 from system_pc.perception.camera_model import CameraModel
-from system_pc.perception.marks import MarkConfig
+from system_pc.perception.marks import SEARCH_MODES, MarkConfig
 from system_pc.perception.pipeline import Perception, PerceptionConfig
 
 MISMATCH_PX = 3.0
@@ -96,7 +100,15 @@ def drive(
                 a = 0.95
                 sd = perturbation * vp.max_steer_rad * math.sqrt(1.0 - a * a)
                 for k in range(run_frames):
-                    yield DrivenFrame(sim.render(), sim.ground_truth(), sim.telemetry(), travel, k == 0, track, vname)
+                    yield DrivenFrame(
+                        sim.render(),
+                        sim.ground_truth(),
+                        sim.telemetry(),
+                        travel,
+                        k == 0,
+                        track,
+                        vname,
+                    )
                     pert = a * pert + float(rng.normal(0.0, sd))
                     steer = pilot.steer_rad(road, vp, sim.vehicle.state, sim.s_m) + pert
                     sim.step(steer)
@@ -109,11 +121,18 @@ def _road(track: str) -> Road:
     return builtin_track(track)
 
 
-def truth_params(telemetry: Telemetry, track: str, knot_spacing_m: float, n_knots: int) -> NDArray[np.float64]:
+def truth_params(
+    telemetry: Telemetry, track: str, knot_spacing_m: float, n_knots: int
+) -> NDArray[np.float64]:
     """The road pose in the lane model's parameters, from the simulator's truth (calibration)."""
     road = _road(track)
     t = np.arange(n_knots, dtype=np.float64) * knot_spacing_m
-    return np.concatenate([[telemetry.lateral_offset_m, telemetry.heading_error_rad], road.curvature_at(np.asarray(telemetry.s_m + t, dtype=np.float64))])
+    return np.concatenate(
+        [
+            [telemetry.lateral_offset_m, telemetry.heading_error_rad],
+            road.curvature_at(np.asarray(telemetry.s_m + t, dtype=np.float64)),
+        ]
+    )
 
 
 @dataclass
@@ -163,28 +182,38 @@ class Metrics:
             "mismatch_rate": self.marks_mismatched / max(self.marks_found, 1),
             "marks_time_p50_us": pct(ts, 50),
             "marks_time_p99_us": pct(ts, 99),
-            "gross_error_fraction": float(np.count_nonzero(lat > GROSS_ERROR_M)) / max(self.frames, 1),
-            "failure_fraction": (self.frames - self.usable + float(np.count_nonzero(lat > GROSS_ERROR_M))) / max(self.frames, 1),
+            "gross_error_fraction": float(np.count_nonzero(lat > GROSS_ERROR_M))
+            / max(self.frames, 1),
+            "failure_fraction": (
+                self.frames - self.usable + float(np.count_nonzero(lat > GROSS_ERROR_M))
+            )
+            / max(self.frames, 1),
             "guided_fraction": self.guided / max(self.frames, 1),
             "full_search_fraction": self.full_search / max(self.frames, 1),
         }
 
 
 @dataclass(frozen=True)
-class EvalSettings:
-    preset: str = "clean"
+class EvalSettings(Config):
+    """One accuracy evaluation: which link, tracks and vehicles, how many drives of how many
+    frames, and how perception is set up for them."""
+
+    section: ClassVar[str] = "perception_accuracy"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    preset: str = setting("clean", choices=PRESET_NAMES)
     tracks: tuple[str, ...] = BUILTIN_TRACKS
     vehicles: tuple[str, ...] = tuple(PRESETS)
-    runs_per_pair: int = 4
-    run_frames: int = 30
-    seed: int = 1
-    search: str = "statistics"
+    runs_per_pair: int = setting(4, ge=1)
+    run_frames: int = setting(30, ge=1)
+    seed: int = setting(1, ge=0)
+    search: str = setting("statistics", choices=SEARCH_MODES)
     use_travel: bool = True
     """Give perception the distance driven per frame (the System-PC has the speed from CAN)."""
     calibrate: bool = False
     """Calibrate the camera homography first on a separate drive through the same link."""
-    calibration_frames: int = 160
-    jpeg_quality: int = 85
+    calibration_frames: int = setting(160, ge=1)
+    jpeg_quality: int = setting(85, ge=1, le=100)
 
 
 def _link(preset: str, seed: int) -> AnalogLink:
@@ -194,7 +223,8 @@ def _link(preset: str, seed: int) -> AnalogLink:
 def calibrate_on_link(
     link: AnalogLink, base: CameraModel, marks: MarkConfig, n_frames: int, seed: int, quality: int
 ) -> tuple[CameraModel, float, float]:
-    """Calibrate ``base`` on a short drive (gentle track) through ``link``: (camera, rms before, after)."""
+    """Calibrate ``base`` on a short drive (gentle track) through ``link``: (camera, rms before,
+    after)."""
     perception = Perception(PerceptionConfig(camera=base, marks=marks))
     prof = perception.detector.profile
     frames: list[CalibrationFrame] = []
@@ -208,7 +238,9 @@ def calibrate_on_link(
         res = perception.process(gray, fr.travel_m)
         if res.acsd.road_found:
             params = truth_params(fr.telemetry, fr.track, prof.knot_spacing_m, prof.n_knots)
-            frames.append(CalibrationFrame(perception.detector.geometry.v_px, res.marks.columns_px, params))
+            frames.append(
+                CalibrationFrame(perception.detector.geometry.v_px, res.marks.columns_px, params)
+            )
     cal = calibrate_homography(frames, base, perception.config.lane, prof)
     return cal.camera, cal.rms_before_px, cal.rms_px
 
@@ -220,12 +252,25 @@ def evaluate(settings: EvalSettings, camera: CameraModel | None = None) -> dict[
     cam = camera or CameraModel()
     cal_before = cal_after = float("nan")
     if settings.calibrate:
-        cam, cal_before, cal_after = calibrate_on_link(link, cam, marks, settings.calibration_frames, settings.seed, settings.jpeg_quality)
+        cam, cal_before, cal_after = calibrate_on_link(
+            link, cam, marks, settings.calibration_frames, settings.seed, settings.jpeg_quality
+        )
     perception = Perception(PerceptionConfig(camera=cam, marks=marks))
     rows = perception.detector.geometry.rows_px
     m = Metrics()
-    assert m.lateral_err_m is not None and m.heading_err_rad is not None and m.mark_err_px is not None and m.time_s is not None
-    for fr in drive(settings.tracks, settings.vehicles, settings.runs_per_pair, settings.run_frames, settings.seed):
+    assert (
+        m.lateral_err_m is not None
+        and m.heading_err_rad is not None
+        and m.mark_err_px is not None
+        and m.time_s is not None
+    )
+    for fr in drive(
+        settings.tracks,
+        settings.vehicles,
+        settings.runs_per_pair,
+        settings.run_frames,
+        settings.seed,
+    ):
         if fr.new_run:
             perception.reset()
             link.reset()
@@ -295,13 +340,23 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m system_pc.experiments.perception_accuracy",
         description="Perception against the simulator's ground truth, per analog-link preset.",
     )
-    parser.add_argument("--presets", default=",".join(PRESET_NAMES), help="comma-separated noise presets")
+    parser.add_argument(
+        "--presets", default=",".join(PRESET_NAMES), help="comma-separated noise presets"
+    )
     parser.add_argument("--runs", type=int, default=4, help="runs per track x vehicle (default 4)")
-    parser.add_argument("--run-frames", type=int, default=30, help="consecutive frames per run (default 30)")
+    parser.add_argument(
+        "--run-frames", type=int, default=30, help="consecutive frames per run (default 30)"
+    )
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--search", default="statistics", help="statistics | tracking | full")
-    parser.add_argument("--no-travel", action="store_true", help="do not tell perception the distance per frame")
-    parser.add_argument("--calibrate", default="camera-on-monitor,harsh", help="presets to calibrate first ('' = none)")
+    parser.add_argument(
+        "--no-travel", action="store_true", help="do not tell perception the distance per frame"
+    )
+    parser.add_argument(
+        "--calibrate",
+        default="camera-on-monitor,harsh",
+        help="presets to calibrate first ('' = none)",
+    )
     parser.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     parser.add_argument("--debug", action="store_true", help="tracebacks on errors")
     args = parser.parse_args(argv)
@@ -311,8 +366,13 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for p in presets:
             s = EvalSettings(
-                preset=p, runs_per_pair=args.runs, run_frames=args.run_frames, seed=args.seed,
-                search=args.search, use_travel=not args.no_travel, calibrate=p in cal,
+                preset=p,
+                runs_per_pair=args.runs,
+                run_frames=args.run_frames,
+                seed=args.seed,
+                search=args.search,
+                use_travel=not args.no_travel,
+                calibrate=p in cal,
             )
             t0 = time.perf_counter()
             row = evaluate(s)
@@ -329,8 +389,16 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["DrivenFrame", "EvalSettings", "Metrics", "calibrate_on_link", "drive", "evaluate", "main", "truth_params"]
+__all__ = [
+    "DrivenFrame",
+    "EvalSettings",
+    "Metrics",
+    "calibrate_on_link",
+    "drive",
+    "evaluate",
+    "main",
+    "truth_params",
+]
 
 if __name__ == "__main__":
     raise SystemExit(main())
-

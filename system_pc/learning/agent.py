@@ -1,38 +1,39 @@
-"""The RL agent: tabular SARSA / Q-learning over situations x steering commands (paper §5).
+"""The RL agent: a Q table over situations x steering commands, learned online (paper §5).
 
 The paper's learner is deliberately plain: a table ``Q(s, a)`` over the situations the
 situation database has met so far and the 11 steering commands, updated from evaluative
 feedback only (no teaching) with the TD error of eq. 3 and the step of eq. 4, and an
 epsilon-greedy policy (eq. 7) that mixes exploration into driving.
 
-The core is a handful of pure functions over numpy arrays (`td_error`, `sarsa_update`,
-`q_learning_update`, `epsilon_greedy`, `greedy`) so the maths is testable with hand-computed
-numbers. `QTable` holds the values and the per-(s, a) update counts the Smoothness measure needs
-(§6.2), and grows when the situation database adds situations online. `Agent` is the online
-loop: each call to `Agent.act` hands it the reward of the previous transition and the new
-state; it picks the next action and updates the previous (s, a).
-
-Optional kNN value sharing (``k_share > 1``): the value of a situation is the weighted mean of
-the rows of its k nearest stored situations, ``Q~(s, .) = sum_n w_n Q(n, .)`` with
-``w_n ∝ exp(-d_n^2 / h^2)`` normalised to sum 1, and the TD step is spread over the same rows
-in proportion to their weights (``Q(n, a) += alpha * w_n * TDerr``) — the gradient of that
-linear average, i.e. kNN-TD. With ``k_share == 1`` it is exactly the plain table. The update
-count is incremented only for the matched situation (the one the agent was really in), so the
-Smoothness measure still hides values no situation has actually confirmed.
+`AgentConfig` holds the learning parameters; `greedy` and `epsilon_greedy` are the policy of
+eq. 6-7 as pure functions; `QTable` holds the values and the per-(s, a) update counts the
+Smoothness measure needs (§6.2), and grows when the situation database adds situations online;
+`TDerrTrace` keeps TDerr(t). `Agent` is the online loop: each call to `Agent.act` hands it the
+reward of the previous transition and the new state; it picks the next action and updates the
+previous (s, a). The update itself is two composable parts: the rule that forms the TD error
+(`system_pc.learning.update_rules`: SARSA, Q-learning, chosen by ``AgentConfig.method``) and
+the step that spreads it over the table (`system_pc.learning.value_sharing`: the plain entry, or
+kNN neighbours with ``k_share > 1``). The update count is incremented only for the matched
+situation (the one the agent was really in), so the Smoothness measure still hides values no
+situation has actually confirmed.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
+from common.config import Config, setting
 from system_pc.errors import AgentConfigError, LearningError
+from system_pc.learning.update_rules import UPDATE_RULES, UpdateRule, make_rule, td_error
+from system_pc.learning.value_sharing import Neighbourhood, TabularValues, value_sharing
 
-METHODS = ("sarsa", "q-learning")
+METHODS = tuple(UPDATE_RULES)
+"""The values of ``AgentConfig.method``: the registered update rules."""
 
 #: Names (in order) of the integer counters in `Agent.to_arrays()["counters"]`.
 AGENT_COUNTERS = (
@@ -60,15 +61,15 @@ def _is_real(value: object) -> bool:
 
 
 @dataclass(frozen=True)
-class AgentConfig:
+class AgentConfig(Config):
     """Learning parameters of the agent. All values are dimensionless unless stated.
 
     - ``n_actions``: number of steering commands (paper: 11, index 0 = sharp left).
     - ``alpha``: learning rate of eq. 4, in (0, 1].
     - ``gamma``: discount factor of eq. 1-3, in [0, 1].
     - ``epsilon``: exploration probability of eq. 7, in [0, 1]; the START of the schedule.
-    - ``method``: ``"sarsa"`` (eq. 3 bootstraps on the action actually chosen next) or
-      ``"q-learning"`` (bootstraps on ``max_a Q(s', a)``, eq. 5).
+    - ``method``: the update rule, one of `METHODS`: ``"sarsa"`` (eq. 3 bootstraps on the
+      action actually chosen next) or ``"q-learning"`` (on ``max_a Q(s', a)``, eq. 5).
     - ``epsilon_final`` / ``epsilon_decay_actions``: optional linear schedule; epsilon falls
       from ``epsilon`` to ``epsilon_final`` over the first ``epsilon_decay_actions`` actions
       and stays there. ``epsilon_final=None`` keeps epsilon constant.
@@ -79,61 +80,24 @@ class AgentConfig:
     - ``trace_length``: number of most recent TD errors kept in the ring buffer.
     """
 
-    n_actions: int = 11
-    alpha: float = 0.1
-    gamma: float = 0.9
-    epsilon: float = 0.1
-    method: str = "sarsa"
-    epsilon_final: float | None = None
-    epsilon_decay_actions: int = 0
-    k_share: int = 1
-    share_bandwidth: float = 1.0
+    section: ClassVar[str] = "agent"
+    error: ClassVar[type[Exception]] = AgentConfigError
+
+    n_actions: int = setting(11, ge=1)
+    alpha: float = setting(0.1, gt=0.0, le=1.0)
+    gamma: float = setting(0.9, ge=0.0, le=1.0)
+    epsilon: float = setting(0.1, ge=0.0, le=1.0)
+    method: str = setting("sarsa", choices=METHODS)
+    epsilon_final: float | None = setting(None, ge=0.0, le=1.0)
+    epsilon_decay_actions: int = setting(0, ge=0)
+    k_share: int = setting(1, ge=1)
+    share_bandwidth: float = setting(1.0, gt=0.0)
     initial_q: float = 0.0
-    trace_length: int = 10_000
+    trace_length: int = setting(10_000, ge=1)
 
-    def __post_init__(self) -> None:
-        def fail(name: str, why: str) -> None:
-            raise AgentConfigError(
-                f"agent config field '{name}': {why} (got {getattr(self, name)!r})"
-            )
-
-        for name in ("n_actions", "epsilon_decay_actions", "k_share", "trace_length"):
-            if not _is_int(getattr(self, name)):
-                fail(name, "must be an integer")
-        for name in ("alpha", "gamma", "epsilon", "share_bandwidth", "initial_q"):
-            value = getattr(self, name)
-            if not _is_real(value) or not math.isfinite(float(value)):
-                fail(name, "must be a finite number")
-            object.__setattr__(self, name, float(value))
-        for name in ("n_actions", "epsilon_decay_actions", "k_share", "trace_length"):
-            object.__setattr__(self, name, int(getattr(self, name)))
-        if self.n_actions < 1:
-            fail("n_actions", "must be >= 1")
-        if not 0.0 < self.alpha <= 1.0:
-            fail("alpha", "must be in (0, 1]")
-        if not 0.0 <= self.gamma <= 1.0:
-            fail("gamma", "must be in [0, 1]")
-        if not 0.0 <= self.epsilon <= 1.0:
-            fail("epsilon", "must be in [0, 1]")
-        if not isinstance(self.method, str) or self.method not in METHODS:
-            fail("method", f"must be one of {', '.join(METHODS)}")
-        if self.epsilon_final is not None:
-            if not _is_real(self.epsilon_final) or not math.isfinite(float(self.epsilon_final)):
-                fail("epsilon_final", "must be a finite number or None")
-            object.__setattr__(self, "epsilon_final", float(self.epsilon_final))
-            assert self.epsilon_final is not None
-            if not 0.0 <= self.epsilon_final <= 1.0:
-                fail("epsilon_final", "must be in [0, 1]")
-            if self.epsilon_decay_actions < 1:
-                fail("epsilon_decay_actions", "must be >= 1 when epsilon_final is set")
-        elif self.epsilon_decay_actions < 0:
-            fail("epsilon_decay_actions", "must be >= 0")
-        if self.k_share < 1:
-            fail("k_share", "must be >= 1 (1 = plain tabular)")
-        if self.share_bandwidth <= 0.0:
-            fail("share_bandwidth", "must be > 0")
-        if self.trace_length < 1:
-            fail("trace_length", "must be >= 1")
+    def check(self) -> None:
+        if self.epsilon_final is not None and self.epsilon_decay_actions < 1:
+            raise self.invalid("epsilon_decay_actions", "must be >= 1 when epsilon_final is set")
 
     def epsilon_at(self, n_actions_taken: int) -> float:
         """Exploration probability for the action chosen after ``n_actions_taken`` actions."""
@@ -147,89 +111,9 @@ class AgentConfig:
         """True when kNN value sharing is on (``k_share > 1``)."""
         return self.k_share > 1
 
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> AgentConfig:
-        """Build from a TOML/JSON table; unknown or mistyped fields raise `AgentConfigError`."""
-        if not isinstance(data, Mapping):
-            raise AgentConfigError(f"agent config must be a table, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise AgentConfigError(
-                f"agent config: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**dict(data))
-
-    def to_mapping(self) -> dict[str, Any]:
-        """Plain dict (JSON/TOML-ready) that `from_mapping` reads back."""
-        return asdict(self)
-
 
 # --------------------------------------------------------------------------------------------
-# Pure core
-
-
-def td_error(r_next: float, q_next: float, q_sa: float, gamma: float) -> float:
-    """Eq. 3: ``TDerr = r_{t+1} + gamma * Q(s_{t+1}, a_{t+1}) - Q(s_t, a_t)``."""
-    return float(r_next + gamma * q_next - q_sa)
-
-
-def sarsa_update(
-    q: np.ndarray,
-    counts: np.ndarray,
-    s: int,
-    a: int,
-    r_next: float,
-    s_next: int | None,
-    a_next: int | None,
-    alpha: float,
-    gamma: float,
-    terminal: bool = False,
-) -> float:
-    """SARSA step (eq. 2-4) on ``q[s, a]`` in place; returns TDerr and counts the update.
-
-    ``terminal=True``: the transition ended the episode, the future is worth 0 (no bootstrap),
-    and ``s_next``/``a_next`` are ignored (may be None).
-    """
-    if terminal:
-        q_next = 0.0
-    else:
-        if s_next is None or a_next is None:
-            raise LearningError("sarsa_update needs s_next and a_next unless terminal=True")
-        q_next = float(q[s_next, a_next])
-    err = td_error(r_next, q_next, float(q[s, a]), gamma)
-    q[s, a] += alpha * err  # eq. 4
-    counts[s, a] += 1
-    return err
-
-
-def q_learning_update(
-    q: np.ndarray,
-    counts: np.ndarray,
-    s: int,
-    a: int,
-    r_next: float,
-    s_next: int | None,
-    alpha: float,
-    gamma: float,
-    terminal: bool = False,
-) -> float:
-    """Q-learning step: eq. 3 with ``max_a Q(s_{t+1}, a)`` (eq. 5) instead of the chosen action."""
-    if terminal:
-        q_next = 0.0
-    else:
-        if s_next is None:
-            raise LearningError("q_learning_update needs s_next unless terminal=True")
-        q_next = float(np.max(q[s_next]))
-    err = td_error(r_next, q_next, float(q[s, a]), gamma)
-    q[s, a] += alpha * err  # eq. 4
-    counts[s, a] += 1
-    return err
-
-
-def q_max(q_row: np.ndarray) -> float:
-    """Eq. 5: the best value of a state over all actions."""
-    return float(np.max(q_row))
+# Policy (eq. 6-7)
 
 
 def greedy(q_row: np.ndarray, rng: np.random.Generator | None = None) -> int:
@@ -262,21 +146,6 @@ def epsilon_greedy(q_row: np.ndarray, epsilon: float, rng: np.random.Generator) 
     ``a = rand()``; greedy ties are broken at random with the same ``rng``.
     """
     return _epsilon_greedy(q_row, epsilon, rng)[0]
-
-
-def share_weights(distances: np.ndarray, bandwidth: float) -> np.ndarray:
-    """Normalised kNN weights ``w_n = exp(-d_n^2/h^2) / sum`` (shift-stable: never all zero)."""
-    # on Python floats: k_share is a handful of neighbours, where numpy's call overhead dominates
-    d2 = [d * d for d in np.asarray(distances, dtype=np.float64).tolist()]
-    lo, h2 = min(d2), bandwidth * bandwidth
-    w = [math.exp(-(x - lo) / h2) for x in d2]
-    total = sum(w)
-    return np.array([x / total for x in w])
-
-
-def shared_values(q: np.ndarray, ids: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """``Q~(s, .) = sum_n w_n Q(n, .)`` over the neighbour rows ``ids``."""
-    return np.asarray(weights @ q[ids], dtype=np.float64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -459,27 +328,24 @@ class TDerrTrace:
 # Online agent
 
 
-def _distance_then_id(item: tuple[int, float]) -> tuple[float, int]:
-    return item[1], item[0]
-
-
 @dataclass
 class _Pending:
     """The (s, a) whose reward has not arrived yet, with its sharing neighbourhood."""
 
     state: int
     action: int
-    ids: np.ndarray | None
-    weights: np.ndarray | None
+    nb: Neighbourhood | None
 
 
 class Agent:
-    """Online SARSA / Q-learning agent over a growing situation table.
+    """Online TD agent over a growing situation table: an update rule plus how values are shared.
 
     Protocol per perception cycle: ``a = agent.act(state, reward)`` where ``reward`` is
     ``r_{t+1}`` of the transition caused by the previous action (None on the first state of an
     episode) and ``state`` is ``s_{t+1}``. The agent picks ``a_{t+1}`` epsilon-greedily (eq. 7)
-    and updates ``Q(s_t, a_t)`` (eq. 2-4).
+    and updates ``Q(s_t, a_t)`` (eq. 2-4) with ``rule`` (by default the one ``config.method``
+    names in `UPDATE_RULES`), spreading the step as ``sharing`` says (by default from
+    ``config.k_share``, see `system_pc.learning.value_sharing`).
 
     Episode ends: ``act(state, reward, terminal=True)`` means the transition that produced
     ``reward`` ended the episode (updated without bootstrap) and ``state`` is the first state
@@ -500,6 +366,8 @@ class Agent:
         n_states: int = 0,
         learn: bool = True,
         table: QTable | None = None,
+        rule: UpdateRule | None = None,
+        sharing: TabularValues | None = None,
     ) -> None:
         if not isinstance(rng, np.random.Generator):
             raise AgentConfigError("Agent needs an injected numpy.random.Generator")
@@ -514,6 +382,10 @@ class Agent:
         else:
             table.ensure_states(n_states)
         self.table = table
+        self.rule: UpdateRule = make_rule(config.method) if rule is None else rule
+        self.sharing: TabularValues = (
+            value_sharing(config.k_share, config.share_bandwidth) if sharing is None else sharing
+        )
         self.trace = TDerrTrace(config.trace_length)
         self.learn = bool(learn)
         #: exploration probability used while ``learn`` is False (0 = pure greedy evaluation)
@@ -550,30 +422,27 @@ class Agent:
 
     def _neighbourhood(
         self, state: int, neighbours: Sequence[tuple[int, float]] | None
-    ) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(ids, weights) of the k_share nearest situations, or (None, None) = plain tabular."""
-        k = self.config.k_share
-        if k == 1 or not neighbours:
-            return None, None
+    ) -> Neighbourhood | None:
+        """The sharing neighbourhood of ``state``, or None = the plain table entry."""
+        if not self.sharing.shares or not neighbours:
+            return None
         seen: dict[int, float] = {}
         # the common case (the situation database's own (int, float) pairs) checked cheaply;
         # anything else goes through the full validation below, with its clear errors
         try:
             for sid, dist in neighbours:
-                if type(sid) is not int or sid < 0 or type(dist) is not float or not 0.0 <= dist < math.inf:
+                if (
+                    type(sid) is not int
+                    or sid < 0
+                    or type(dist) is not float
+                    or not 0.0 <= dist < math.inf
+                ):
                     raise TypeError
                 if sid not in seen or dist < seen[sid]:
                     seen[sid] = dist
         except (TypeError, ValueError):
             seen = self._checked_neighbours(neighbours)
-        seen.setdefault(state, 0.0)
-        nearest = sorted(seen.items(), key=_distance_then_id)[:k]
-        if all(sid != state for sid, _ in nearest):
-            # the matched situation always takes part: it replaces the farthest neighbour
-            nearest = [*nearest[:-1], (state, seen[state])]
-        ids = np.array([sid for sid, _ in nearest], dtype=np.intp)
-        weights = share_weights(np.array([d for _, d in nearest]), self.config.share_bandwidth)
-        return ids, weights
+        return self.sharing.neighbourhood(state, seen)
 
     def _checked_neighbours(self, neighbours: Sequence[tuple[int, float]]) -> dict[int, float]:
         """Validate (state, distance) pairs; the nearest distance per state."""
@@ -591,59 +460,23 @@ class Agent:
                 seen[sid] = d
         return seen
 
-    def _values(self, state: int, ids: np.ndarray | None, weights: np.ndarray | None) -> np.ndarray:
-        if ids is None or weights is None:
-            return self.table._q[state]
-        return shared_values(self.table._q, ids, weights)
+    def _values(self, state: int, nb: Neighbourhood | None) -> np.ndarray:
+        return self.sharing.values(self.table._q, state, nb)
 
-    def _update(
-        self,
-        reward: float,
-        state: int,
-        ids: np.ndarray | None,
-        weights: np.ndarray | None,
-        action: int | None,
-        terminal: bool,
-        values: np.ndarray | None = None,
-    ) -> float:
-        """TD step (eq. 2-4) on the pending (s, a); ``state``/``action`` is (s', a').
+    def _update(self, reward: float, values: np.ndarray | None, action: int | None) -> float:
+        """TD step (eq. 2-4) on the pending (s, a).
 
-        ``values``: Q~(s', .) when the caller already has it (SARSA chose a' from it)."""
+        ``values``: the next state's values ``Q(s', .)``, None for a terminal transition (no
+        bootstrap); ``action``: a' when the rule is on-policy (chosen from ``values``)."""
         p = self._pending
         assert p is not None
         cfg = self.config
-        q, counts = self.table._q, self.table._counts
-        if p.ids is None and ids is None:
-            # plain tabular: exactly the pure functions
-            if cfg.method == "sarsa":
-                err = sarsa_update(
-                    q,
-                    counts,
-                    p.state,
-                    p.action,
-                    reward,
-                    state,
-                    action,
-                    cfg.alpha,
-                    cfg.gamma,
-                    terminal,
-                )
-            else:
-                err = q_learning_update(
-                    q, counts, p.state, p.action, reward, state, cfg.alpha, cfg.gamma, terminal
-                )
-        else:
-            if terminal:
-                q_next = 0.0
-            else:
-                if values is None:
-                    values = self._values(state, ids, weights)
-                q_next = float(values[action]) if cfg.method == "sarsa" else float(values.max())
-            p_ids = np.array([p.state]) if p.ids is None else p.ids
-            p_w = np.ones(1) if p.weights is None else p.weights
-            err = td_error(reward, q_next, float(p_w @ q[p_ids, p.action]), cfg.gamma)
-            q[p_ids, p.action] += cfg.alpha * p_w * err  # eq. 4, spread by the kNN weights
-            counts[p.state, p.action] += 1
+        q = self.table._q
+        q_next = 0.0 if values is None else self.rule.bootstrap(values, action)
+        err = td_error(reward, q_next, self.sharing.estimate(q, p.state, p.action, p.nb), cfg.gamma)
+        self.sharing.step(q, p.state, p.action, p.nb, cfg.alpha, err)  # eq. 4
+        self.table._counts[p.state, p.action] += 1
+        self.rule.credit(q, p.state, p.action, err, cfg.alpha, cfg.gamma)
         self.n_updates += 1
         self.last_tderr = err
         self.trace.append(self.n_actions_taken, err)
@@ -674,34 +507,33 @@ class Agent:
             if not _is_real(reward) or not math.isfinite(float(reward)):
                 raise LearningError(f"reward must be a finite number, got {reward!r}")
             reward = float(reward)
-        ids, weights = self._neighbourhood(state, neighbours)
+        nb = self._neighbourhood(state, neighbours)
         # grow only after every input was validated: bad input leaves the table untouched
-        self.table.ensure_states(state + 1 if ids is None else max(state, int(ids.max())) + 1)
+        self.table.ensure_states((state if nb is None else max(state, nb.top)) + 1)
 
         had_pending = self._pending is not None
         if had_pending and reward is None:
             self.n_skipped_updates += 1
             self._pending = None
+            self.rule.reset()
         elif not had_pending and reward is not None:
             self.n_orphan_rewards += 1
 
         if self._pending is not None and reward is not None and self.learn:
-            if terminal:
-                self._update(reward, state, ids, weights, None, terminal=True)
-                action = self._choose(self._values(state, ids, weights))
-            elif self.config.method == "sarsa":
-                # SARSA: choose a' first, then bootstrap on Q(s', a') (eq. 3)
-                values = self._values(state, ids, weights)
+            if self.rule.on_policy and not terminal:
+                # choose a' first, then bootstrap on it (SARSA, eq. 3)
+                values = self._values(state, nb)
                 action = self._choose(values)
-                self._update(reward, state, ids, weights, action, terminal=False, values=values)
+                self._update(reward, values, action)
             else:
-                self._update(reward, state, ids, weights, None, terminal=False)
-                action = self._choose(self._values(state, ids, weights))
+                self._update(reward, None if terminal else self._values(state, nb), None)
+                action = self._choose(self._values(state, nb))
         else:
-            action = self._choose(self._values(state, ids, weights))
+            action = self._choose(self._values(state, nb))
         if terminal and had_pending:
             self.n_episodes += 1
-        self._pending = _Pending(state, action, ids, weights)
+            self.rule.reset()
+        self._pending = _Pending(state, action, nb)
         self.n_actions_taken += 1
         return action
 
@@ -720,10 +552,9 @@ class Agent:
             if final_reward is None:
                 self.n_skipped_updates += 1
             elif self.learn:
-                err = self._update(
-                    float(final_reward), self._pending.state, None, None, None, terminal=True
-                )
+                err = self._update(float(final_reward), None, None)
             self.n_episodes += 1
+            self.rule.reset()
         self._pending = None
         return err
 
@@ -731,6 +562,7 @@ class Agent:
         """Forget the pending (s, a) without updating it (time limit / manual reset)."""
         if self._pending is not None:
             self.n_episodes += 1
+            self.rule.reset()
         self._pending = None
 
     def q_values(
@@ -740,10 +572,10 @@ class Agent:
         state = self._check_state(state)
         if state >= self.table.n_states:
             return np.full(self.config.n_actions, self.config.initial_q)
-        ids, weights = self._neighbourhood(state, neighbours)
-        if ids is not None:
-            self.table.ensure_states(int(ids.max()) + 1)
-        return np.array(self._values(state, ids, weights), dtype=np.float64)
+        nb = self._neighbourhood(state, neighbours)
+        if nb is not None:
+            self.table.ensure_states(nb.top + 1)
+        return np.array(self._values(state, nb), dtype=np.float64)
 
     def greedy_action(
         self, state: int, neighbours: Sequence[tuple[int, float]] | None = None

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 
 from system_pc.errors import AgentConfigError, SystemPcError
-from system_pc.learning.agent import Agent, AgentConfig
+from system_pc.learning.agent import METHODS, Agent, AgentConfig
 
 STATE_I, STATE_J, STATE_K = 0, 1, 2
 STATE_NAMES = ("i", "j", "k")
@@ -267,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--r-i", type=float, help="reward for staying in i")
     parser.add_argument("--r-j", type=float, help="errand reward on entering j")
     parser.add_argument("--r-k", type=float, help="reward in the absorbing state k")
-    parser.add_argument("--method", choices=("sarsa", "q-learning"), default="q-learning")
+    parser.add_argument("--method", choices=METHODS, default="q-learning")
     parser.add_argument("--alpha", type=float, default=0.5, help="learning rate (eq. 4)")
     parser.add_argument("--actions", type=int, default=None, help="actions per case")
     parser.add_argument("--seed", type=int, default=0)

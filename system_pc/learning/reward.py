@@ -28,47 +28,31 @@ an odometer. `SectionTimer.from_telemetry` reads any object with those attribute
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Any, Protocol
+from dataclasses import dataclass
+from typing import ClassVar, Protocol
 
+from common.config import Config, setting
 from system_pc.errors import ConfigError
 from system_pc.perception.acsd import Acsd
 
 
-def _check_numbers(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(f"reward field '{name}': must be a finite number (got {value!r})")
-        object.__setattr__(obj, name, float(value))
-
-
 @dataclass(frozen=True)
-class LateralRewardConfig:
+class LateralRewardConfig(Config):
     """Shape of the lateral-deviation reward."""
 
-    scale_m: float = 3.0
+    section: ClassVar[str] = "reward"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    scale_m: float = setting(3.0, gt=0.0)
     """|d| at which the reward reaches -1 [m] (default: the road edge of a 2 x 3 m road)."""
-    exponent: float = 2.0
-    lost_penalty: float = -10.0
+    exponent: float = setting(2.0, ge=0.5, le=8.0)
+    lost_penalty: float = setting(-10.0, lt=-1.0)
     """Reward when the road is lost (must be below -1: worse than any seen position)."""
 
-    def __post_init__(self) -> None:
-        _check_numbers(self, ("scale_m", "exponent", "lost_penalty"))
-        if self.scale_m <= 0:
-            raise ConfigError(f"reward field 'scale_m': must be > 0 (got {self.scale_m})")
-        if not (0.5 <= self.exponent <= 8.0):
-            raise ConfigError(f"reward field 'exponent': must be in [0.5, 8] (got {self.exponent})")
-        if self.lost_penalty >= -1.0:
-            raise ConfigError(f"reward field 'lost_penalty': must be < -1 (got {self.lost_penalty})")
 
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> LateralRewardConfig:
-        return _from_mapping(cls, data)
-
-
-def lateral_reward_of(offset_m: float, road_found: bool, config: LateralRewardConfig | None = None) -> float:
+def lateral_reward_of(
+    offset_m: float, road_found: bool, config: LateralRewardConfig | None = None
+) -> float:
     """The lateral reward of an offset d [m] (for a telemetry-reward run, or tests)."""
     cfg = config or LateralRewardConfig()
     if not road_found or not math.isfinite(offset_m):
@@ -83,23 +67,15 @@ def lateral_reward(acsd: Acsd, config: LateralRewardConfig | None = None) -> flo
 
 
 @dataclass(frozen=True)
-class SectionRewardConfig:
+class SectionRewardConfig(Config):
     """The section timer: reference time of a section and the penalty for losing the road."""
 
-    reference_time_s: float = 5.0
+    section: ClassVar[str] = "section_reward"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    reference_time_s: float = setting(5.0, gt=0.0)
     """Time the reward is measured against [s] (e.g. section length / a typical speed)."""
-    lost_penalty: float = -10.0
-
-    def __post_init__(self) -> None:
-        _check_numbers(self, ("reference_time_s", "lost_penalty"))
-        if self.reference_time_s <= 0:
-            raise ConfigError(f"reward field 'reference_time_s': must be > 0 (got {self.reference_time_s})")
-        if self.lost_penalty >= -1.0:
-            raise ConfigError(f"reward field 'lost_penalty': must be < -1 (got {self.lost_penalty})")
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> SectionRewardConfig:
-        return _from_mapping(cls, data)
+    lost_penalty: float = setting(-10.0, lt=-1.0)
 
 
 class SectionEvents(Protocol):
@@ -149,7 +125,11 @@ class SectionTimer:
             return self.config.lost_penalty
         if not section_completed:
             return 0.0
-        t = self.elapsed_s if section_time_s is None or not math.isfinite(section_time_s) else float(section_time_s)
+        t = (
+            self.elapsed_s
+            if section_time_s is None or not math.isfinite(section_time_s)
+            else float(section_time_s)
+        )
         self.elapsed_s = 0.0
         self.sections += 1
         self.last_time_s = t
@@ -160,14 +140,6 @@ class SectionTimer:
         now = float(telemetry.sim_time_s)
         dt = 0.0 if self._last_clock is None else max(now - self._last_clock, 0.0)
         self._last_clock = now
-        return self.step(dt, bool(telemetry.section_completed), telemetry.last_section_time_s, road_lost)
-
-
-def _from_mapping(cls: Any, data: Mapping[str, Any]) -> Any:
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"reward config must be a table, got {type(data).__name__}")
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(str(k) for k in data if k not in known)
-    if unknown:
-        raise ConfigError(f"reward config: unknown field(s) {', '.join(unknown)}")
-    return cls(**dict(data))
+        return self.step(
+            dt, bool(telemetry.section_completed), telemetry.last_section_time_s, road_lost
+        )

@@ -1,11 +1,11 @@
-"""The situation database's compiled tail scan (`system_pc.learning.situations.SituationDatabase`).
+"""The situation database's tail scan (`system_pc.learning.situations.SituationDatabase`).
 
-The situations added since the KD-tree was last built are searched linearly; as numpy
-expressions (difference, einsum, square root, argpartition, lexsort) that took about 7 us a
-query at a dozen situations, most of it call overhead; `nearest_scan` does it in one call of
-about 1 us. Its own module, so the situation database does not pay for compiling perception's
-kernels. Compiled for its one signature at import and cached next to this file, like
-`system_pc.perception.kernels`.
+The situations added since the KD-tree was last built are searched linearly, once per frame.
+`nearest_scan_reference` is the scan in numpy, the readable statement of the contract;
+`nearest_scan` is the same compiled (`common.jit.kernel`; the reference itself under
+``RLSTEER_NO_JIT=1``), kept because it saves over half of the kNN match stage at the tail
+sizes a learning run has (measured: docs/decisions.md). Its own module, so the
+situation database does not pay for compiling perception's kernels.
 """
 
 from __future__ import annotations
@@ -13,30 +13,55 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from common.jit import kernel
 
 
-@njit("int64(float64[:, ::1], int64, int64, float64[::1], int64, float64[::1], int64[::1])", cache=True, nogil=True)
-def nearest_scan(
-    vectors: np.ndarray, start: int, stop: int, q: np.ndarray, k: int, d_out: np.ndarray, i_out: np.ndarray
-) -> int:  # pragma: no cover - compiled
-    """The ``k`` rows of ``vectors[start:stop]`` nearest to ``q`` (the situation database's tail scan).
+def nearest_scan_reference(
+    rows: np.ndarray, q: np.ndarray, d_out: np.ndarray, i_out: np.ndarray
+) -> int:
+    """The ``k = len(d_out)`` rows of ``rows`` nearest to ``q``, in numpy.
 
     Writes the Euclidean distances, ascending, to ``d_out`` and the row numbers to ``i_out``
-    (equal distances: the lower row first) and returns how many (``min(k, stop - start)``);
-    -1 (nothing written) when the arguments do not fit together. Distances are summed over the
-    dimensions in order, with no fast-math: the same on any CPU (numpy's einsum groups the sum by
-    the CPU's vector width, so its last bit can differ; at 4 dimensions these sums equal
+    (equal distances: the lower row first) and returns how many (``min(k, len(rows))``); -1
+    (nothing written) when the arguments do not fit together. The squares are summed over the
+    dimensions in order, one column at a time: the same on any CPU (numpy's einsum groups the
+    sum by the CPU's vector width, so its last bit can differ; at 4 dimensions these sums equal
     scipy's cKDTree's bit for bit).
     """
-    n_rows, dim = vectors.shape
-    if start < 0 or stop > n_rows or start > stop or k < 1 or q.shape[0] != dim or d_out.shape[0] < k or i_out.shape[0] < k:
+    k = d_out.shape[0]
+    if k < 1 or i_out.shape[0] < k or q.shape[0] != rows.shape[1]:
+        return -1
+    diff = rows - q
+    squares = diff * diff
+    acc = np.zeros(rows.shape[0])
+    for j in range(rows.shape[1]):
+        acc += squares[:, j]
+    dist = np.sqrt(acc)
+    order = np.argsort(dist, kind="stable")[:k]
+    n = order.shape[0]
+    d_out[:n] = dist[order]
+    i_out[:n] = order
+    return int(n)
+
+
+@kernel(
+    "int64(float64[:, ::1], float64[::1], float64[::1], int64[::1])",
+    reference=nearest_scan_reference,
+)
+def nearest_scan(
+    rows: np.ndarray, q: np.ndarray, d_out: np.ndarray, i_out: np.ndarray
+) -> int:  # pragma: no cover - compiled
+    """`nearest_scan_reference`, compiled: one pass keeping the k nearest in insertion order."""
+    n_rows, dim = rows.shape
+    k = d_out.shape[0]
+    if k < 1 or i_out.shape[0] < k or q.shape[0] != dim:
         return -1
     n = 0
-    for i in range(start, stop):
+    for i in range(n_rows):
         acc = 0.0
         for j in range(dim):
-            t = vectors[i, j] - q[j]
+            t = rows[i, j] - q[j]
             acc += t * t
         d = math.sqrt(acc)
         if n == k and not d < d_out[k - 1]:
@@ -53,4 +78,4 @@ def nearest_scan(
     return n
 
 
-__all__ = ["nearest_scan"]
+__all__ = ["nearest_scan", "nearest_scan_reference"]

@@ -13,11 +13,10 @@ Search: an exact KD-tree (`scipy.spatial.cKDTree`) over the first ``n_indexed`` 
 linear scan over the situations added since (the "tail"); the tree is rebuilt in batches when
 the tail reaches ``max(rebuild_min, rebuild_fraction * n_indexed)`` (capped by ``rebuild_max``),
 so growth costs amortised O(log n) per insertion while a query never misses a new situation.
-A rebuild takes tens of milliseconds at 100,000 situations (one frame in 2,048 new situations
-pays it); the tail scan (`system_pc.learning.situation_kernels.nearest_scan`) costs under a microsecond per
-hundred situations.
-``eps > 0`` asks the tree for an approximate answer (each distance within a factor 1 + eps of
-the true k-th nearest — scipy's guarantee), which is faster in high dimensions.
+The tail scan is `system_pc.learning.situation_kernels.nearest_scan` (compiled, as it pays: the
+figures of both the rebuild and the scan are in docs/decisions.md). ``eps > 0`` asks
+the tree for an approximate answer (each distance within a factor 1 + eps of the true k-th
+nearest — scipy's guarantee), which is faster in high dimensions.
 
 Online growth (`match`): when the nearest stored situation is farther than ``new_radius``, the
 ACSD becomes a new situation. Policy at capacity (``capacity`` situations stored):
@@ -29,15 +28,15 @@ never merge distinct situations).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
+from common.config import Config, setting
 from system_pc.errors import ConfigError, KnowledgeError, LearningError, SituationCapacityError
 from system_pc.learning.situation_kernels import nearest_scan
 
@@ -46,62 +45,27 @@ SCHEMA = 1
 
 
 @dataclass(frozen=True)
-class SituationConfig:
+class SituationConfig(Config):
     """Settings of the situation database. Distances are in situation-vector units (bins)."""
 
-    dim: int
-    capacity: int = 100_000
-    new_radius: float = 0.5
+    section: ClassVar[str] = "situations"
+    error: ClassVar[type[Exception]] = ConfigError
+
+    dim: int = setting(ge=1)
+    capacity: int = setting(100_000, ge=1, le=50_000_000)
+    new_radius: float = setting(0.5, ge=0.0)
     """A query farther than this from every stored situation creates a new one."""
-    n_actions: int = 11
-    at_capacity: str = "reuse-nearest"
-    eps: float = 0.0
+    n_actions: int = setting(11, ge=1)
+    at_capacity: str = setting("reuse-nearest", choices=CAPACITY_POLICIES)
+    eps: float = setting(0.0, ge=0.0)
     """Approximation factor of the KD-tree query (0 = exact)."""
-    rebuild_min: int = 256
-    rebuild_fraction: float = 0.125
-    rebuild_max: int = 2048
+    rebuild_min: int = setting(256, ge=1)
+    rebuild_fraction: float = setting(0.125, gt=0.0, le=1.0)
+    rebuild_max: int = setting(2048, ge=1)
 
-    def __post_init__(self) -> None:
-        def fail(name: str, why: str) -> None:
-            raise ConfigError(f"situations field '{name}': {why} (got {getattr(self, name)!r})")
-
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "at_capacity":
-                if value not in CAPACITY_POLICIES:
-                    fail(f.name, f"must be one of {', '.join(CAPACITY_POLICIES)}")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                fail(f.name, "must be a number")
-            if not math.isfinite(float(value)):
-                fail(f.name, "must be finite")
-        for name in ("dim", "capacity", "n_actions", "rebuild_min", "rebuild_max"):
-            value = getattr(self, name)
-            if not float(value).is_integer() or value < 1:
-                fail(name, "must be an integer >= 1")
-            object.__setattr__(self, name, int(value))
-        for name in ("new_radius", "eps", "rebuild_fraction"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if self.new_radius < 0:
-            fail("new_radius", "must be >= 0")
-        if self.eps < 0:
-            fail("eps", "must be >= 0")
-        if not (0.0 < self.rebuild_fraction <= 1.0):
-            fail("rebuild_fraction", "must be in (0, 1]")
+    def check(self) -> None:
         if self.rebuild_max < self.rebuild_min:
-            fail("rebuild_max", "must be >= rebuild_min")
-        if self.capacity > 50_000_000:
-            fail("capacity", "must be <= 50,000,000")
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> SituationConfig:
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"situations config must be a table, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise ConfigError(f"situations config: unknown field(s) {', '.join(unknown)}")
-        return cls(**dict(data))
+            raise self.invalid("rebuild_max", "must be >= rebuild_min")
 
 
 @dataclass(frozen=True)
@@ -171,12 +135,14 @@ class SituationDatabase:
 
     # -- input checks ---------------------------------------------------------------------------
     def _point(self, vector: ArrayLike) -> NDArray[np.float64]:
-        try:
-            q = np.ascontiguousarray(np.asarray(vector, dtype=np.float64).reshape(-1))  # the scan kernel's layout
+        try:  # contiguous: the scan kernel's layout
+            q = np.ascontiguousarray(np.asarray(vector, dtype=np.float64).reshape(-1))
         except (TypeError, ValueError) as exc:
             raise LearningError(f"situation vector is not numeric: {exc}") from None
         if q.shape != (self.config.dim,):
-            raise LearningError(f"situation vector must have {self.config.dim} values, got {q.size}")
+            raise LearningError(
+                f"situation vector must have {self.config.dim} values, got {q.size}"
+            )
         if not np.isfinite(q).all():
             raise LearningError("situation vector holds NaN or infinite values")
         return q
@@ -186,7 +152,9 @@ class SituationDatabase:
         """Store a new situation unconditionally (up to capacity); returns its id."""
         q = self._point(vector)
         if self.full:
-            raise SituationCapacityError(f"situation database is full ({self.config.capacity} situations)")
+            raise SituationCapacityError(
+                f"situation database is full ({self.config.capacity} situations)"
+            )
         if self._n == self._cap:
             new_cap = min(max(64, 2 * self._cap), self.config.capacity)
             self._vectors = _grow(self._vectors, new_cap)
@@ -209,9 +177,13 @@ class SituationDatabase:
     def _maybe_rebuild(self, force: bool = False) -> None:
         tail = self._n - self._n_indexed
         cfg = self.config
-        limit = min(max(cfg.rebuild_min, int(cfg.rebuild_fraction * self._n_indexed)), cfg.rebuild_max)
+        limit = min(
+            max(cfg.rebuild_min, int(cfg.rebuild_fraction * self._n_indexed)), cfg.rebuild_max
+        )
         if tail > 0 and (force or tail >= limit):
-            self._tree = cKDTree(self._vectors[: self._n].copy(), balanced_tree=False, compact_nodes=False)
+            self._tree = cKDTree(
+                self._vectors[: self._n].copy(), balanced_tree=False, compact_nodes=False
+            )
             self._n_indexed = self._n
             self.n_rebuilds += 1
 
@@ -221,13 +193,15 @@ class SituationDatabase:
 
     # -- search ---------------------------------------------------------------------------------
     def query(self, vector: ArrayLike, k: int = 1) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-        """The k nearest stored situations: (distances ascending, ids). Fewer when fewer are stored."""
+        """The k nearest stored situations: (distances ascending, ids); fewer if fewer stored."""
         q = self._point(vector)
         if k < 1:
             raise LearningError(f"k must be >= 1, got {k}")
         return self._query(q, k)
 
-    def _query(self, q: NDArray[np.float64], k: int) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    def _query(
+        self, q: NDArray[np.float64], k: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
         """`query` for a validated point and k >= 1."""
         self.n_queries += 1
         n = self._n
@@ -245,9 +219,13 @@ class SituationDatabase:
         if n > n_indexed:
             # the tail, in one compiled scan: its k nearest, sorted by (distance, id)
             d_tail, i_tail = np.empty(k_eff), np.empty(k_eff, dtype=np.int64)
-            kk = nearest_scan(self._vectors, n_indexed, n, q, k_eff, d_tail, i_tail)
+            kk = nearest_scan(self._vectors[n_indexed:n], q, d_tail, i_tail)
             if kk < 0:
-                raise LearningError(f"situation database: a query of {q.shape} does not fit its vectors")
+                raise LearningError(
+                    f"situation database: a query of {q.shape} does not fit its vectors"
+                )
+            if n_indexed:
+                i_tail += n_indexed  # row numbers of the scanned slice -> situation ids
             d_tail, i_tail = d_tail[:kk], i_tail[:kk]
         if d_tree is None or i_tree is None:
             assert d_tail is not None and i_tail is not None
@@ -261,7 +239,8 @@ class SituationDatabase:
         return d_all[order], i_all[order]
 
     def match(self, vector: ArrayLike, k: int = 1, *, grow: bool = True) -> Match:
-        """The situation of an ACSD vector: its nearest, or a new one when none is within ``new_radius``.
+        """The situation of an ACSD vector: its nearest, or a new one if none is within
+        ``new_radius``.
 
         With ``grow`` False (evaluation of a learned base) nothing is ever added.
         """
@@ -274,7 +253,8 @@ class SituationDatabase:
             if self.full:
                 if self.config.at_capacity == "raise":
                     raise SituationCapacityError(
-                        f"situation database is full ({self.config.capacity} situations) and the ACSD is new"
+                        f"situation database is full ({self.config.capacity} situations) "
+                        "and the ACSD is new"
                     )
                 self.n_capacity_refusals += 1
             else:
@@ -287,7 +267,7 @@ class SituationDatabase:
         return Match(ids[0], False, list(zip(ids, dists, strict=True)), dists[0])
 
     def record_action(self, state: int, action: int) -> None:
-        """Store the action issued in situation ``state`` (the paper stores ACSDs with their action)."""
+        """Store the action issued in situation ``state`` (the paper stores ACSDs with actions)."""
         if not (0 <= state < self._n):
             raise LearningError(f"no situation {state} (database holds {self._n})")
         if not (0 <= action < self.config.n_actions):
@@ -310,7 +290,9 @@ class SituationDatabase:
         }
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], config: SituationConfig) -> SituationDatabase:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], config: SituationConfig
+    ) -> SituationDatabase:
         """Restore; `KnowledgeError` when the arrays are damaged or do not fit ``config``."""
         try:
             meta = np.asarray(arrays["meta"], dtype=np.int64)
@@ -331,11 +313,25 @@ class SituationDatabase:
                 f"the configuration has dim {config.dim} and {config.n_actions}"
             )
         if n > config.capacity:
-            raise KnowledgeError(f"situations: {n} stored, more than the capacity {config.capacity}")
-        shapes = {"vectors": (n, dim), "visits": (n,), "action_counts": (n, n_actions), "last_action": (n,)}
-        for name, arr in (("vectors", vectors), ("visits", visits), ("action_counts", actions), ("last_action", last)):
+            raise KnowledgeError(
+                f"situations: {n} stored, more than the capacity {config.capacity}"
+            )
+        shapes = {
+            "vectors": (n, dim),
+            "visits": (n,),
+            "action_counts": (n, n_actions),
+            "last_action": (n,),
+        }
+        for name, arr in (
+            ("vectors", vectors),
+            ("visits", visits),
+            ("action_counts", actions),
+            ("last_action", last),
+        ):
             if arr.shape != shapes[name]:
-                raise KnowledgeError(f"situations: {name} has shape {arr.shape}, expected {shapes[name]}")
+                raise KnowledgeError(
+                    f"situations: {name} has shape {arr.shape}, expected {shapes[name]}"
+                )
         if not np.all(np.isfinite(vectors)):
             raise KnowledgeError("situations: non-finite prototype vectors")
         if np.any(visits < 0) or np.any(actions < 0) or np.any((last < -1) | (last >= n_actions)):

@@ -20,8 +20,8 @@ system ``(W + lam K) f = W Q`` with ``K = D R^-1 D^T`` (``D`` the second divided
 value simply gets weight 0 — the minimiser over splines with knots at the visible actions is
 also a spline on the full knot set, so that is EXACTLY scipy's fit on the visible subset
 (tested against scipy on random rows). Because ``K`` is the same for every situation, the whole
-table is one batched 11x11 linear solve: 1,000 situations in ~2 ms, where one
-``make_smoothing_spline`` call per row costs ~0.5 ms each (see bench/smoothness.py).
+table is one batched 11x11 linear solve instead of one ``make_smoothing_spline`` call per row
+(the figures: ``python bench/smoothness.py``).
 
 Weights: ``w_a = max(count_a, 1)`` normalised to mean 1 over the visible values of the row, so a
 fixed ``lam`` keeps its meaning while counts grow from tens to thousands.
@@ -29,22 +29,21 @@ fixed ``lam`` keeps its meaning while counts grow from tens to thousands.
 What the smoother reproduces exactly (so Smoothness = 0): straight lines in the action
 (the null space of the ``f''`` penalty), and therefore any constant added per state changes
 nothing. It does NOT reproduce quadratics: a natural spline has ``f'' = 0`` at both ends, so a
-parabola is bent near the end actions; with the default ``lam = 0.1`` a parabola spanning 25
-units of Q over the 11 actions gives Smoothness 0.11, while i.i.d. noise of standard deviation 1
-on a row gives about 2.2 per row. Rows with fewer than ``min_points`` visible values (scipy
-needs 5) are not fittable: their spline is NaN and they add nothing.
+parabola is bent near the end actions (by how much, next to what noise gives:
+docs/decisions.md). Rows with fewer than ``min_points`` visible values (scipy needs 5)
+are not fittable: their spline is NaN and they add nothing.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import ClassVar
 
 import numpy as np
 
+from common.config import Config, setting
 from system_pc.errors import ConfigError
 
 #: Default smoothing parameter (x = action index with spacing 1, Q in reward units).
@@ -168,7 +167,7 @@ def smoothness(
 
 
 @dataclass(frozen=True)
-class SmoothnessConfig:
+class SmoothnessConfig(Config):
     """How Smoothness(t) is measured.
 
     - ``lam``: fixed smoothing parameter (x = action index, spacing 1).
@@ -177,42 +176,13 @@ class SmoothnessConfig:
     - ``every_actions``: record Smoothness(t) every this many actions.
     """
 
-    lam: float = DEFAULT_LAM
-    min_count: int = 1
-    min_points: int = DEFAULT_MIN_POINTS
-    every_actions: int = 100
+    section: ClassVar[str] = "smoothness"
+    error: ClassVar[type[Exception]] = ConfigError
 
-    def __post_init__(self) -> None:
-        def fail(name: str, why: str) -> None:
-            raise ConfigError(
-                f"smoothness config field '{name}': {why} (got {getattr(self, name)!r})"
-            )
-
-        lam = self.lam
-        if isinstance(lam, bool) or not isinstance(lam, int | float) or not math.isfinite(lam):
-            fail("lam", "must be a finite number")
-        if lam < 0:
-            fail("lam", "must be >= 0")
-        object.__setattr__(self, "lam", float(lam))
-        for name, lo in (("min_count", 0), ("min_points", 2), ("every_actions", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int):
-                fail(name, "must be an integer")
-            if value < lo:
-                fail(name, f"must be >= {lo}")
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> SmoothnessConfig:
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"smoothness config must be a table, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise ConfigError(f"smoothness config: unknown field(s) {', '.join(unknown)}")
-        return cls(**dict(data))
-
-    def to_mapping(self) -> dict[str, Any]:
-        return asdict(self)
+    lam: float = setting(DEFAULT_LAM, ge=0.0)
+    min_count: int = setting(1, ge=0)
+    min_points: int = setting(DEFAULT_MIN_POINTS, ge=2)
+    every_actions: int = setting(100, ge=1)
 
 
 class SmoothnessTracker:

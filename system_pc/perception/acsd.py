@@ -24,15 +24,15 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Mapping
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
+from common.config import Config, setting
 from system_pc.errors import PerceptionConfigError
-from system_pc.perception.marks import MarkObservation
+from system_pc.perception.observation import MarkObservation
 
 FloatArray = NDArray[np.float64]
 
@@ -41,7 +41,7 @@ LOST_COORDINATE = 1.0e3
 
 
 @dataclass(frozen=True)
-class AcsdConfig:
+class AcsdConfig(Config):
     """Granularity of the situation description. A quantity with 1 bin is left out.
 
     - ``lateral_bins`` over ``[-lateral_range_m, +lateral_range_m]``: the paper's situations
@@ -58,41 +58,18 @@ class AcsdConfig:
     Values beyond a range fall into the outermost bin.
     """
 
-    lateral_bins: int = 11
-    lateral_range_m: float = 3.0
-    heading_bins: int = 1
-    heading_range_rad: float = 0.3
-    curvature_bins: int = 1
-    curvature_range_1pm: float = 0.05
-    position_rows: int = 0
-    position_bins: int = 8
+    section: ClassVar[str] = "acsd"
+    error: ClassVar[type[Exception]] = PerceptionConfigError
+
+    lateral_bins: int = setting(11, ge=1, le=1000)
+    lateral_range_m: float = setting(3.0, gt=0.0)
+    heading_bins: int = setting(1, ge=1, le=1000)
+    heading_range_rad: float = setting(0.3, gt=0.0)
+    curvature_bins: int = setting(1, ge=1, le=1000)
+    curvature_range_1pm: float = setting(0.05, gt=0.0)
+    position_rows: int = setting(0, ge=0, le=16)
+    position_bins: int = setting(8, ge=1, le=1000)
     quantise: bool = True
-
-    def __post_init__(self) -> None:
-        def fail(name: str, why: str) -> None:
-            raise PerceptionConfigError(f"acsd field '{name}': {why} (got {getattr(self, name)!r})")
-
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if f.name == "quantise":
-                if not isinstance(value, bool):
-                    fail(f.name, "must be true or false")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                fail(f.name, "must be a finite number")
-            if f.name.endswith("_bins") or f.name == "position_rows":
-                if not float(value).is_integer():
-                    fail(f.name, "must be an integer")
-                object.__setattr__(self, f.name, int(value))
-            else:
-                object.__setattr__(self, f.name, float(value))
-                if value <= 0:
-                    fail(f.name, "must be > 0")
-        for name in ("lateral_bins", "heading_bins", "curvature_bins", "position_bins"):
-            if not (1 <= getattr(self, name) <= 1000):
-                fail(name, "must be in [1, 1000]")
-        if not (0 <= self.position_rows <= 16):
-            fail("position_rows", "must be in [0, 16]")
 
     @property
     def dims(self) -> tuple[str, ...]:
@@ -120,16 +97,6 @@ class AcsdConfig:
         if self.position_bins > 1:
             n *= self.position_bins**self.position_rows
         return n + 1
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> AcsdConfig:
-        if not isinstance(data, Mapping):
-            raise PerceptionConfigError(f"acsd config must be a table, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise PerceptionConfigError(f"acsd config: unknown field(s) {', '.join(unknown)}")
-        return cls(**dict(data))
 
 
 @functools.lru_cache(maxsize=64)
@@ -191,24 +158,53 @@ class Acsd:
     @classmethod
     def lost(cls, n_marks: int, n_rows: int) -> Acsd:
         nan = np.full((n_marks, n_rows), np.nan)
-        return cls(nan, np.zeros((n_marks, n_rows), dtype=bool), 0.0, 0.0, 0.0, False, 0.0, nan.copy())
+        return cls(
+            nan, np.zeros((n_marks, n_rows), dtype=bool), 0.0, 0.0, 0.0, False, 0.0, nan.copy()
+        )
 
     # -- vectors --------------------------------------------------------------------------------
     def vector(self) -> NDArray[np.float32]:
         """The whole description as one float32 vector (`VECTOR_LAYOUT`)."""
         pos = np.nan_to_num(self.positions, nan=0.0).ravel()
-        tail = [self.lateral_offset_m, self.heading_error_rad, self.curvature_1pm, float(self.road_found), self.confidence]
+        tail = [
+            self.lateral_offset_m,
+            self.heading_error_rad,
+            self.curvature_1pm,
+            float(self.road_found),
+            self.confidence,
+        ]
         return np.concatenate([pos, self.valid.ravel().astype(np.float64), tail]).astype(np.float32)
 
     def _coordinates(self, cfg: AcsdConfig) -> list[tuple[float, int, float, float]]:
         """(value, bins, lo, hi) per quantity, with bin 0 = left / most positive where signed."""
         out: list[tuple[float, int, float, float]] = []
         if cfg.lateral_bins > 1:
-            out.append((-self.lateral_offset_m, cfg.lateral_bins, -cfg.lateral_range_m, cfg.lateral_range_m))
+            out.append(
+                (
+                    -self.lateral_offset_m,
+                    cfg.lateral_bins,
+                    -cfg.lateral_range_m,
+                    cfg.lateral_range_m,
+                )
+            )
         if cfg.heading_bins > 1:
-            out.append((-self.heading_error_rad, cfg.heading_bins, -cfg.heading_range_rad, cfg.heading_range_rad))
+            out.append(
+                (
+                    -self.heading_error_rad,
+                    cfg.heading_bins,
+                    -cfg.heading_range_rad,
+                    cfg.heading_range_rad,
+                )
+            )
         if cfg.curvature_bins > 1:
-            out.append((-self.curvature_1pm, cfg.curvature_bins, -cfg.curvature_range_1pm, cfg.curvature_range_1pm))
+            out.append(
+                (
+                    -self.curvature_1pm,
+                    cfg.curvature_bins,
+                    -cfg.curvature_range_1pm,
+                    cfg.curvature_range_1pm,
+                )
+            )
         if cfg.position_bins > 1 and cfg.position_rows > 0:
             comp = self.completed if self.completed is not None else self.positions
             centre = comp[1] if comp.shape[0] > 1 else comp[0]
@@ -238,7 +234,8 @@ class Acsd:
         return np.asarray(out, dtype=np.float32)
 
     def situation_key(self, cfg: AcsdConfig) -> int:
-        """Number of the quantised situation (mixed radix over the bins); the lost road is the last."""
+        """Number of the quantised situation (mixed radix over the bins); the lost road is the
+        last."""
         if not self.road_found:
             return cfg.n_situations - 1
         key = 0

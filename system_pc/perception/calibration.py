@@ -43,7 +43,8 @@ class CalibrationFrame:
     rows_v_px: FloatArray
     """Continuous image row of each scan row (row index + 0.5), shape (R,)."""
     columns_px: FloatArray
-    """Observed centre column of each mark (left, centre, right) on each scan row, (M, R), NaN = none."""
+    """Observed centre column of each mark (left, centre, right) on each scan row, (M, R),
+    NaN = none."""
     params: FloatArray
     """The road pose in the lane model: (d, psi, curvature at each knot)."""
 
@@ -78,7 +79,9 @@ def calibrate_homography(
         us.append(cols[m_idx, r_idx])
         vs.append(rows[r_idx])
         offs.append(offsets[m_idx])
-        params.append(np.broadcast_to(np.asarray(fr.params, dtype=np.float64), (len(m_idx), profile.n_params)))
+        params.append(
+            np.broadcast_to(np.asarray(fr.params, dtype=np.float64), (len(m_idx), profile.n_params))
+        )
     if not us or sum(len(u) for u in us) < 20:
         raise PerceptionConfigError("calibration needs at least 20 mark points over a few frames")
     u = np.concatenate(us)
@@ -123,7 +126,9 @@ def calibrate_homography(
     r = residual(theta)
     inl = np.abs(r) < tukey_px
     if np.count_nonzero(inl) < 20:
-        raise PerceptionConfigError("calibration did not converge: too few marks fit any homography")
+        raise PerceptionConfigError(
+            "calibration did not converge: too few marks fit any homography"
+        )
     G = g_of(theta)
     Hm = np.linalg.inv(G)
     cam = replace(base, homography=tuple(float(x) for x in (Hm / Hm[2, 2]).ravel()))

@@ -26,21 +26,22 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from common.config import Config, setting
 from system_pc.errors import PerceptionConfigError
 
 FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class CameraModel:
+class CameraModel(Config):
     """Intrinsics and mounting of the System-PC's camera. Angles in degrees, lengths in metres.
 
     ``focal_length_px`` overrides ``hfov_deg`` when given (a calibrated camera knows its focal
@@ -48,16 +49,19 @@ class CameraModel:
     centre.
     """
 
-    width_px: int = 320
-    height_px: int = 240
-    hfov_deg: float = 70.0
-    focal_length_px: float | None = None
+    section: ClassVar[str] = "camera"
+    error: ClassVar[type[Exception]] = PerceptionConfigError
+
+    width_px: int = setting(320, ge=16, le=4096)
+    height_px: int = setting(240, ge=12, le=4096)
+    hfov_deg: float = setting(70.0, ge=5.0, le=170.0)
+    focal_length_px: float | None = setting(None, gt=0.0)
     cx_px: float | None = None
     cy_px: float | None = None
-    height_m: float = 1.3
-    pitch_deg: float = 8.0
+    height_m: float = setting(1.3, ge=0.05, le=20.0)
+    pitch_deg: float = setting(8.0, ge=-30.0, le=80.0)
     """Downward pitch of the optical axis [deg]."""
-    yaw_deg: float = 0.0
+    yaw_deg: float = setting(0.0, ge=-45.0, le=45.0)
     """Mounting yaw [deg], positive = the camera looks to the left of the vehicle's axis."""
     forward_m: float = 1.5
     """Camera position ahead of the vehicle reference point (rear axle) [m]."""
@@ -65,52 +69,22 @@ class CameraModel:
     """Camera position to the left of the vehicle centre line [m]."""
     homography: tuple[float, ...] | None = None
     """Optional 3x3 (9 values, row-major) map from the ideal pinhole image to the observed one:
-    a camera filming a monitor sees the screen in slight perspective (`calibration`)."""
+    a camera filming a monitor sees the screen in slight perspective (`calibration`). Stored
+    normalised (``H[2, 2] = 1``)."""
 
-    def __post_init__(self) -> None:
-        def fail(name: str, why: str) -> None:
-            raise PerceptionConfigError(
-                f"camera field '{name}': {why} (got {getattr(self, name)!r})"
-            )
-
-        for name in ("width_px", "height_px"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                fail(name, "must be an integer")
-            object.__setattr__(self, name, int(value))
+    def check(self) -> None:
         if self.homography is not None:
-            try:
-                hom = np.asarray(self.homography, dtype=np.float64).reshape(3, 3)
-            except (TypeError, ValueError):
-                fail("homography", "must be 9 numbers (a 3x3 matrix, row-major)")
-            if not np.all(np.isfinite(hom)) or abs(np.linalg.det(hom)) < 1e-9:
-                fail("homography", "must be a finite, invertible 3x3 matrix")
-            object.__setattr__(self, "homography", tuple(float(v) for v in (hom / hom[2, 2]).ravel()))
-        for f in fields(self):
-            if f.name in ("width_px", "height_px", "homography"):
-                continue
-            value = getattr(self, f.name)
-            if value is None and f.name in ("focal_length_px", "cx_px", "cy_px"):
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-                fail(f.name, "must be a number")
-            if not math.isfinite(float(value)):
-                fail(f.name, "must be finite")
-            object.__setattr__(self, f.name, float(value))
-        if not (16 <= self.width_px <= 4096 and 12 <= self.height_px <= 4096):
-            fail("width_px", f"image size must be within 16x12 .. 4096x4096, got {self.width_px}x{self.height_px}")
-        if not (5.0 <= self.hfov_deg <= 170.0):
-            fail("hfov_deg", "must be in [5, 170]")
-        if self.focal_length_px is not None and self.focal_length_px <= 0:
-            fail("focal_length_px", "must be > 0")
-        if not (0.05 <= self.height_m <= 20.0):
-            fail("height_m", "must be in [0.05, 20]")
-        if not (-30.0 <= self.pitch_deg <= 80.0):
-            fail("pitch_deg", "must be in [-30, 80]")
-        if not (-45.0 <= self.yaw_deg <= 45.0):
-            fail("yaw_deg", "must be in [-45, 45]")
+            if len(self.homography) != 9:
+                raise self.invalid("homography", "must be 9 numbers (a 3x3 matrix, row-major)")
+            hom = np.asarray(self.homography, dtype=np.float64).reshape(3, 3)
+            if abs(hom[2, 2]) < 1e-12 or abs(np.linalg.det(hom)) < 1e-9:
+                raise self.invalid("homography", "must be an invertible 3x3 matrix")
+            normalised = tuple(float(v) for v in (hom / hom[2, 2]).ravel())
+            object.__setattr__(self, "homography", normalised)
         if self.horizon_v_px >= self.height_px - 1:
-            fail("pitch_deg", "the camera sees no ground: pitch it down or widen the view")
+            raise self.invalid(
+                "pitch_deg", "the camera sees no ground: pitch it down or widen the view"
+            )
 
     # -- derived values ---------------------------------------------------------------------
     @property
@@ -140,7 +114,8 @@ class CameraModel:
 
     # -- pixel -> ground ----------------------------------------------------------------------
     def _camera_ground(self, u: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """(forward, left) [m] of the ground point of pixel (u, v) in the camera's own level frame."""
+        """(forward, left) [m] of the ground point of pixel (u, v) in the camera's own level
+        frame."""
         f = self.focal_px
         pitch = math.radians(self.pitch_deg)
         cp, sp = math.cos(pitch), math.sin(pitch)
@@ -173,7 +148,8 @@ class CameraModel:
         return _apply(hom, uu, vv)
 
     def ground_of_pixel(self, u: ArrayLike, v: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """Vehicle-frame ground point (x forward, y left) [m] of image point (u, v); NaN above the horizon."""
+        """Vehicle-frame ground point (x forward, y left) [m] of image point (u, v); NaN above
+        the horizon."""
         uu, vv = self.ideal_of_observed(u, v)
         fwd, left = self._camera_ground(uu, vv)
         yaw = math.radians(self.yaw_deg)
@@ -196,7 +172,9 @@ class CameraModel:
         # through a homography the map along a row is projective; its least-squares affine fit
         # over the row deviates by a fraction of a pixel for the slight perspective of a monitor
         us = np.linspace(0.0, float(self.width_px), 9)
-        gx, gy = self.ground_of_pixel(us[None, :] + 0.0 * vv.reshape(-1, 1), np.broadcast_to(vv.reshape(-1, 1), (vv.size, 9)))
+        gx, gy = self.ground_of_pixel(
+            us[None, :] + 0.0 * vv.reshape(-1, 1), np.broadcast_to(vv.reshape(-1, 1), (vv.size, 9))
+        )
         A = np.stack([np.ones_like(us), us], axis=1)
         pinv = np.linalg.pinv(A)
         cx = gx @ pinv.T
@@ -207,7 +185,8 @@ class CameraModel:
 
     @property
     def ground_homography(self) -> FloatArray:
-        """3x3 map of observed pixels (u, v, 1) to vehicle-frame ground points (x, y, 1), homogeneous.
+        """3x3 map of observed pixels (u, v, 1) to vehicle-frame ground points (x, y, 1),
+        homogeneous.
 
         The pinhole's ground intersection is linear in homogeneous coordinates: a ray
         ``(b, a, 1)`` (b = (u - cx)/f, a = (v - cy)/f) meets the ground at
@@ -252,7 +231,8 @@ class CameraModel:
         return g0.reshape(shape + (2,)), g1.reshape(shape + (2,)), c.reshape(shape)
 
     def metres_per_px(self, v: ArrayLike) -> FloatArray:
-        """Ground distance [m] covered by one pixel step along image rows v (NaN above the horizon)."""
+        """Ground distance [m] covered by one pixel step along image rows v (NaN above the
+        horizon)."""
         _, g1 = self.row_line(v)
         return np.hypot(g1[..., 0], g1[..., 1])
 
@@ -279,7 +259,8 @@ class CameraModel:
         return self.observed_of_ideal(u, v)
 
     def row_of_distance(self, distance_m: ArrayLike) -> FloatArray:
-        """Image row (continuous) that sees the ground ``distance_m`` ahead of the camera, on its axis."""
+        """Image row (continuous) that sees the ground ``distance_m`` ahead of the camera, on its
+        axis."""
         d = np.asarray(distance_m, dtype=np.float64)
         yaw = math.radians(self.yaw_deg)
         x = self.forward_m + d * math.cos(yaw)
@@ -299,26 +280,6 @@ class CameraModel:
             cx_px=None if self.cx_px is None else self.cx_px * sx,
             cy_px=None if self.cy_px is None else self.cy_px * sy,
         )
-
-    def to_mapping(self) -> dict[str, Any]:
-        """A TOML-ready table (None fields left out)."""
-        out = {k: v for k, v in asdict(self).items() if v is not None}
-        if self.homography is not None:
-            out["homography"] = list(self.homography)
-        return out
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> CameraModel:
-        """From a TOML/JSON table; unknown or mistyped fields raise `PerceptionConfigError`."""
-        if not isinstance(data, Mapping):
-            raise PerceptionConfigError(f"camera config must be a table, got {type(data).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise PerceptionConfigError(
-                f"camera config: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}"
-            )
-        return cls(**dict(data))
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str = "camera") -> CameraModel:
@@ -341,7 +302,9 @@ class CameraModel:
 
 def _apply(hom: FloatArray, u: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
     w = hom[2, 0] * u + hom[2, 1] * v + hom[2, 2]
-    return (hom[0, 0] * u + hom[0, 1] * v + hom[0, 2]) / w, (hom[1, 0] * u + hom[1, 1] * v + hom[1, 2]) / w
+    return (hom[0, 0] * u + hom[0, 1] * v + hom[0, 2]) / w, (
+        hom[1, 0] * u + hom[1, 1] * v + hom[1, 2]
+    ) / w
 
 
 # -------------------------------------------------------------------------------------------

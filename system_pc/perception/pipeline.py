@@ -8,9 +8,9 @@ One `Perception` object per camera, used by the System-PC process and the experi
     state = match.state                           # the agent's s
 
 It keeps state across frames (the previous frame's road model guides the mark search) and the
-learned statistical database of mark positions (`marks.MarkStatistics`), which persists with the
-knowledge base through `to_arrays()` / `from_arrays()`. Call `reset()` when the picture jumps
-(new episode). Every result carries per-stage timings.
+learned statistical database of mark positions (`statistics.MarkStatistics`), which persists
+with the knowledge base through `to_arrays()` / `from_arrays()`. Call `reset()` when the picture
+jumps (new episode). Every result carries per-stage timings.
 """
 
 from __future__ import annotations
@@ -18,64 +18,45 @@ from __future__ import annotations
 import time
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from common.config import Config, setting
 from system_pc.errors import PerceptionConfigError, PerceptionInputError
 from system_pc.learning.situations import Match, SituationDatabase
 from system_pc.perception.acsd import Acsd, AcsdConfig
 from system_pc.perception.camera_model import CameraModel
 from system_pc.perception.lane_model import LaneGeometry
-from system_pc.perception.marks import (
-    MarkConfig,
-    MarkDetector,
-    MarkObservation,
-    MarkStatistics,
-    scan_bands,
-)
+from system_pc.perception.marks import MarkConfig, MarkDetector
+from system_pc.perception.observation import MarkObservation
+from system_pc.perception.scan import scan_bands
+from system_pc.perception.statistics import MarkStatistics
 
 STAGES = ("decode", "scan", "marks", "acsd", "total")
 """Keys of `PerceptionResult.timings_s` (decode is 0 for an image passed in decoded)."""
 
 
 @dataclass(frozen=True)
-class PerceptionConfig:
+class PerceptionConfig(Config):
     """Everything perception needs to know: camera, road layout, mark search, ACSD granularity.
 
     ``travel_per_frame_m``: distance driven between two frames when the caller does not pass it
     (None = unknown; the System-PC passes speed x frame period from the vehicle's CAN state).
     """
 
-    camera: CameraModel = field(default_factory=CameraModel)
-    lane: LaneGeometry = field(default_factory=LaneGeometry)
-    marks: MarkConfig = field(default_factory=MarkConfig)
-    acsd: AcsdConfig = field(default_factory=AcsdConfig)
-    travel_per_frame_m: float | None = None
+    section: ClassVar[str] = "perception"
+    error: ClassVar[type[Exception]] = PerceptionConfigError
 
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any]) -> PerceptionConfig:
-        """From a table with optional sub-tables ``camera``, ``lane``, ``marks``, ``acsd``."""
-        if not isinstance(data, Mapping):
-            raise PerceptionConfigError(f"perception config must be a table, got {type(data).__name__}")
-        known = {"camera", "lane", "marks", "acsd", "travel_per_frame_m"}
-        unknown = sorted(str(k) for k in data if k not in known)
-        if unknown:
-            raise PerceptionConfigError(f"perception config: unknown field(s) {', '.join(unknown)}")
-        travel = data.get("travel_per_frame_m")
-        if travel is not None and (isinstance(travel, bool) or not isinstance(travel, (int, float)) or travel < 0):
-            raise PerceptionConfigError(f"perception field 'travel_per_frame_m': must be a number >= 0 (got {travel!r})")
-        return cls(
-            camera=CameraModel.from_mapping(data.get("camera", {})),
-            lane=LaneGeometry.from_mapping(data.get("lane", {})),
-            marks=MarkConfig.from_mapping(data.get("marks", {})),
-            acsd=AcsdConfig.from_mapping(data.get("acsd", {})),
-            travel_per_frame_m=None if travel is None else float(travel),
-        )
+    camera: CameraModel = setting(factory=CameraModel)
+    lane: LaneGeometry = setting(factory=LaneGeometry)
+    marks: MarkConfig = setting(factory=MarkConfig)
+    acsd: AcsdConfig = setting(factory=AcsdConfig)
+    travel_per_frame_m: float | None = setting(None, ge=0.0)
 
     @classmethod
     def from_toml(cls, path: str | Path, table: str = "perception") -> PerceptionConfig:
@@ -105,9 +86,13 @@ class PerceptionResult:
 class Perception:
     """Image -> marks -> ACSD, with per-stage timings; stateful across frames."""
 
-    def __init__(self, config: PerceptionConfig | None = None, statistics: MarkStatistics | None = None) -> None:
+    def __init__(
+        self, config: PerceptionConfig | None = None, statistics: MarkStatistics | None = None
+    ) -> None:
         self.config = config or PerceptionConfig()
-        self.detector = MarkDetector(self.config.camera, self.config.marks, self.config.lane, statistics)
+        self.detector = MarkDetector(
+            self.config.camera, self.config.marks, self.config.lane, statistics
+        )
         self.frames = 0
         self.rejected = 0
         """Frames refused as unusable input (wrong size, undecodable), counted, never a crash."""
@@ -125,7 +110,9 @@ class Perception:
         """Forget the previous frame (new episode); the learned statistics stay."""
         self.detector.reset()
 
-    def process(self, image: NDArray[Any], travel_m: float | None = None, *, _decode_s: float = 0.0) -> PerceptionResult:
+    def process(
+        self, image: NDArray[Any], travel_m: float | None = None, *, _decode_s: float = 0.0
+    ) -> PerceptionResult:
         """One image (uint8, H x W gray or H x W x 3 BGR, the camera model's size) to its ACSD.
 
         Raises `PerceptionInputError` for an image of the wrong size, dtype or channels.
@@ -152,10 +139,18 @@ class Perception:
         }
         return PerceptionResult(acsd, obs, timings)
 
-    def process_jpeg(self, data: bytes | bytearray | memoryview | NDArray[np.uint8], travel_m: float | None = None) -> PerceptionResult:
+    def process_jpeg(
+        self,
+        data: bytes | bytearray | memoryview | NDArray[np.uint8],
+        travel_m: float | None = None,
+    ) -> PerceptionResult:
         """Decode a JPEG straight to grayscale (all perception needs) and process it."""
         t0 = time.perf_counter()
-        buf = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1)
+        buf = (
+            np.frombuffer(data, dtype=np.uint8)
+            if not isinstance(data, np.ndarray)
+            else data.reshape(-1)
+        )
         image = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE) if buf.size else None
         if image is None:
             self.rejected += 1
@@ -174,7 +169,9 @@ class Perception:
         self.detector = MarkDetector(self.config.camera, self.config.marks, self.config.lane, stats)
 
     @classmethod
-    def from_arrays(cls, arrays: Mapping[str, np.ndarray], config: PerceptionConfig | None = None) -> Perception:
+    def from_arrays(
+        cls, arrays: Mapping[str, np.ndarray], config: PerceptionConfig | None = None
+    ) -> Perception:
         p = cls(config)
         p.load_arrays(arrays)
         return p
@@ -188,5 +185,6 @@ def match_state(
     *,
     grow: bool = True,
 ) -> Match:
-    """The agent's state for an ACSD: its situation in the database (created when new and ``grow``)."""
+    """The agent's state for an ACSD: its situation in the database (created when new and
+    ``grow``)."""
     return database.match(acsd.situation_vector(config), k, grow=grow)

@@ -18,8 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from bridge.runlog import Entities as E
-from bridge.runlog import RunLog, RunLogConfig
+from bridge.runlog.config import RunLogConfig
+from bridge.runlog.entities import Entities as E
+from bridge.runlog.log import RunLog
 
 IMAGE_EVERY = 10
 CHART_EVERY = 20
@@ -36,8 +37,13 @@ def main() -> int:
     assert ok
     jpeg = enc.tobytes()
     rng = np.random.default_rng(1 if role == "system" else 2)
-    config = RunLogConfig(save_path=part, recording_id=rid, image_every_n=IMAGE_EVERY,
-                          chart_every_n=CHART_EVERY, q_table_every_n=Q_EVERY)
+    config = RunLogConfig(
+        save_path=part,
+        recording_id=rid,
+        image_every_n=IMAGE_EVERY,
+        chart_every_n=CHART_EVERY,
+        q_table_every_n=Q_EVERY,
+    )
     log = RunLog(config)
     if role == "system":
         log.send_blueprint()
@@ -61,7 +67,9 @@ def main() -> int:
                 log.text(E.CAN_LOG, f"STEERING_CMD sent for frame {i}")
         else:
             log.jpeg(E.CAMERA_RAW, jpeg)
-            log.vehicle_pose(E.VEHICLE, 50 * np.cos(i / 100), 30 * np.sin(i / 100), i / 100 + np.pi / 2)
+            log.vehicle_pose(
+                E.VEHICLE, 50 * np.cos(i / 100), 30 * np.sin(i / 100), i / 100 + np.pi / 2
+            )
             log.scalar(E.LATERAL_ERROR, 0.1 * np.sin(i / 10))
             log.scalar(E.STEER, 0.02)
             if i % SIMULATOR_TEXT_EVERY == 0:

@@ -56,9 +56,17 @@ def kernel_has_af_can() -> bool:
 
 def test_defaults_are_the_remote_hub_on_loopback() -> None:
     config = CanBusConfig()
-    assert (config.interface, config.channel, config.bitrate) == ("remote", DEFAULT_CHANNEL, DEFAULT_BITRATE)
+    assert (config.interface, config.channel, config.bitrate) == (
+        "remote",
+        DEFAULT_CHANNEL,
+        DEFAULT_BITRATE,
+    )
     assert DEFAULT_CHANNEL == "ws://127.0.0.1:54701/"
-    assert config.bus_kwargs() == {"interface": "remote", "channel": DEFAULT_CHANNEL, "bitrate": 500_000}
+    assert config.bus_kwargs() == {
+        "interface": "remote",
+        "channel": DEFAULT_CHANNEL,
+        "bitrate": 500_000,
+    }
 
 
 def test_resolve_without_any_source_gives_defaults() -> None:
@@ -86,18 +94,26 @@ def test_precedence_defaults_toml_env_cli(tmp_path: Path) -> None:
     toml = write_toml(
         tmp_path, '[can]\ninterface = "socketcan"\nchannel = "vcan0"\nbitrate = 250000\n'
     )
-    assert CanBusConfig.resolve(toml_path=toml, env={}) == CanBusConfig("socketcan", "vcan0", 250_000)
+    assert CanBusConfig.resolve(toml_path=toml, env={}) == CanBusConfig(
+        "socketcan", "vcan0", 250_000
+    )
     env = {"CAN_CHANNEL": "vcan1", "CAN_BITRATE": "125000"}
-    assert CanBusConfig.resolve(toml_path=toml, env=env) == CanBusConfig("socketcan", "vcan1", 125_000)
+    assert CanBusConfig.resolve(toml_path=toml, env=env) == CanBusConfig(
+        "socketcan", "vcan1", 125_000
+    )
     got = CanBusConfig.resolve(toml_path=toml, env=env, channel="can2", bitrate=1_000_000)
     assert got == CanBusConfig("socketcan", "can2", 1_000_000)
 
 
 def test_new_interface_brings_its_default_channel(tmp_path: Path) -> None:
     toml = write_toml(tmp_path, '[can]\ninterface = "socketcan"\nchannel = "vcan0"\n')
-    assert CanBusConfig.resolve(toml_path=toml, env={"CAN_INTERFACE": "virtual"}).channel == "rlsteer"
+    assert (
+        CanBusConfig.resolve(toml_path=toml, env={"CAN_INTERFACE": "virtual"}).channel == "rlsteer"
+    )
     assert CanBusConfig.resolve(env={"CAN_INTERFACE": "socketcan"}).channel == "can0"
-    got = CanBusConfig.resolve(env={"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan3"}, interface="remote")
+    got = CanBusConfig.resolve(
+        env={"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "vcan3"}, interface="remote"
+    )
     assert got.channel == DEFAULT_CHANNEL  # the CLI switched interface without a channel
 
 
@@ -118,11 +134,23 @@ def test_cli_flags_through_argparse(tmp_path: Path) -> None:
     add_can_arguments(parser)
     args = parser.parse_args(["--can-config", str(toml), "--can-bitrate", "250000"])
     assert config_from_args(args, env={}) == CanBusConfig("remote", "ws://127.0.0.1:6000/", 250_000)
-    args = parser.parse_args(["--can-config", str(toml), "--can-interface", "socketcan", "--can-channel", "vcan0"])
-    assert config_from_args(args, env={"CAN_CHANNEL": "ws://127.0.0.1:7000/"}) == CanBusConfig("socketcan", "vcan0")
+    args = parser.parse_args(
+        ["--can-config", str(toml), "--can-interface", "socketcan", "--can-channel", "vcan0"]
+    )
+    assert config_from_args(args, env={"CAN_CHANNEL": "ws://127.0.0.1:7000/"}) == CanBusConfig(
+        "socketcan", "vcan0"
+    )
 
 
-@pytest.mark.parametrize("url", ["ws://converter-box:54701/", "ws://localhost:54701/", "ws://10.1.2.3:54701/", "ws://[2001:db8::1]:54701/"])
+@pytest.mark.parametrize(
+    "url",
+    [
+        "ws://converter-box:54701/",
+        "ws://localhost:54701/",
+        "ws://10.1.2.3:54701/",
+        "ws://[2001:db8::1]:54701/",
+    ],
+)
 def test_a_hub_off_loopback_needs_the_opt_in(url: str, tmp_path: Path) -> None:
     """The network rule, as for zenoh: a host name or non-loopback hub only with allow_remote."""
     with pytest.raises(LinkConfigError, match=r"can\.channel \(hub URL\).*(loopback|allow_remote)"):
@@ -144,7 +172,9 @@ def test_a_wildcard_hub_is_refused_even_with_the_opt_in() -> None:
 
 
 def test_a_malformed_opt_in_names_its_layer() -> None:
-    with pytest.raises(LinkConfigError, match=r"^environment: can\.allow_remote: must be true or false"):
+    with pytest.raises(
+        LinkConfigError, match=r"^environment: can\.allow_remote: must be true or false"
+    ):
         CanBusConfig.resolve(env={"CAN_ALLOW_REMOTE": "maybe"})
     with pytest.raises(LinkConfigError, match=r"can\.allow_remote: must be true or false"):
         CanBusConfig.from_mapping({"allow_remote": 1})
@@ -168,7 +198,10 @@ def test_from_mapping_ignores_the_environment(monkeypatch: pytest.MonkeyPatch) -
         ({"channel": "ws://127.0.0.1/"}, "hub URL"),
         ({"channel": "ws://127.0.0.1:99999/"}, "port"),
         ({"interface": "socketcan", "channel": "can0; rm -rf /"}, "network interface name"),
-        ({"interface": "socketcan", "channel": "a-very-long-device-name"}, "network interface name"),
+        (
+            {"interface": "socketcan", "channel": "a-very-long-device-name"},
+            "network interface name",
+        ),
         ({"bitrate": "fast"}, "can.bitrate"),
         ({"bitrate": True}, "can.bitrate"),
         ({"bitrate": 5_000_000}, "can.bitrate"),
@@ -190,7 +223,7 @@ def test_bad_bitrate_in_environment_is_a_clear_error() -> None:
     [
         ("[can\ninterface=", "not valid TOML"),
         ("can = 3\n", "must be a table"),
-        ('[can]\nspeed = "fast"\n', "unknown CAN setting"),
+        ('[can]\nspeed = "fast"\n', "can: unknown field 'speed'"),
     ],
 )
 def test_malformed_toml_files(tmp_path: Path, text: str, message: str) -> None:
@@ -211,7 +244,9 @@ def test_toml_without_can_table_gives_defaults(tmp_path: Path) -> None:
 
 
 def test_socketcan_open_fails_with_a_clear_error() -> None:
-    config = CanBusConfig.resolve(env={"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "rlsteernodev0"})
+    config = CanBusConfig.resolve(
+        env={"CAN_INTERFACE": "socketcan", "CAN_CHANNEL": "rlsteernodev0"}
+    )
     with pytest.raises(CanBusError, match="socketcan rlsteernodev0") as info:
         open_bus(config)
     if not kernel_has_af_can():
@@ -301,7 +336,7 @@ def test_virtual_interface_carries_vehicle_states() -> None:
         assert rx.peer_status is not None
 
 
-# --------------------------------------------------------------------------- malformed files, through the CLIs
+# ---------------------------------------------------------------- malformed files, through the CLIs
 
 
 @pytest.mark.parametrize(
@@ -310,18 +345,26 @@ def test_virtual_interface_carries_vehicle_states() -> None:
         (b"\xbd\xff\x00\x01" * 8, "cannot read CAN config: not UTF-8 text"),
         (b'[can]\nchannel = "ws://[::1:5/"\n', "can.channel: 'ws://[::1:5/' is not a valid URL"),
         (b'[can]\nchannel = "ws://127.0.0.1:99999/"\n', "can.channel: bad port in hub URL"),
-        (b'[can]\ninterface = "socketcan"\nchannel = "can0; rm -rf /"\n', "can.channel: 'can0; rm -rf /' is not a network interface name"),
+        (
+            b'[can]\ninterface = "socketcan"\nchannel = "can0; rm -rf /"\n',
+            "can.channel: 'can0; rm -rf /' is not a network interface name",
+        ),
         (b'[can]\ninterface = "pcan"\n', "can.channel: interface 'pcan' needs a channel"),
-        (b'[can]\ninterface = 3\n', "can.interface: must be a non-empty string, got 3"),
+        (b"[can]\ninterface = 3\n", "can.interface: must be a non-empty string, got 3"),
         (b'[can]\nbitrate = "fast"\n', "can.bitrate: must be an integer"),
-        (b'[can]\nbitrate = 5000000\n', "can.bitrate: 5000000 bit/s outside"),
+        (b"[can]\nbitrate = 5000000\n", "can.bitrate: 5000000 bit/s outside"),
         (b"can = 3\n", "[can] must be a table, got 3"),
         (b"[can\n", "not valid TOML"),
     ],
 )
 @pytest.mark.parametrize("cli", ["simulator-pc", "system-pc"])
 def test_cli_names_the_can_config_file_and_field(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, content: bytes, message: str, cli: str
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    content: bytes,
+    message: str,
+    cli: str,
 ) -> None:
     from simulator_pc.cli import main as simulator_main
     from system_pc.cli import main as system_main
@@ -346,7 +389,11 @@ def test_errors_name_the_layer_the_value_came_from(tmp_path: Path) -> None:
     good = write_toml(tmp_path, '[can]\ninterface = "virtual"\nchannel = "x"\n')
     with pytest.raises(LinkConfigError, match=r"^environment: can\.bitrate"):
         CanBusConfig.resolve(toml_path=good, env={"CAN_BITRATE": "500k"})
-    with pytest.raises(LinkConfigError, match=r"^command line: can\.channel: 'ws://\[::1:5/' is not a valid URL"):
+    with pytest.raises(
+        LinkConfigError, match=r"^command line: can\.channel: 'ws://\[::1:5/' is not a valid URL"
+    ):
         CanBusConfig.resolve(toml_path=good, env={}, interface="remote", channel="ws://[::1:5/")
     # the file's channel is replaced by the default of the interface the command line chose
-    assert CanBusConfig.resolve(toml_path=good, env={}, interface="remote").channel == DEFAULT_CHANNEL
+    assert (
+        CanBusConfig.resolve(toml_path=good, env={}, interface="remote").channel == DEFAULT_CHANNEL
+    )

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import enum
 import math
+from dataclasses import dataclass, replace
+from pathlib import Path
 
 import can
 import cantools
@@ -12,18 +15,26 @@ from hypothesis import strategies as st
 
 from bridge.can_codec import (
     DBC_PATH,
+    MESSAGES,
     SIM_STATUS_ID,
     STEERING_CMD_ID,
     SYSTEM_STATUS_ID,
     VEHICLE_STATE_ID,
     CanCodec,
+    Choice,
+    Counter,
     CounterCheck,
     CounterVerdict,
+    Flag,
+    MessageSpec,
     Node,
     NodeState,
     Rejection,
     RejectReason,
     RollingCounter,
+    Rounded,
+    Saturating,
+    SeqNumber,
     Status,
     SteeringCommand,
     VehicleState,
@@ -137,7 +148,11 @@ EXPECTED_BODIES = {
 
 @pytest.mark.parametrize(("payload", "frame_id", "hex_data"), GOLDEN)
 def test_golden_encode(
-    codec: CanCodec, payload: object, frame_id: int, hex_data: str | None, request: pytest.FixtureRequest
+    codec: CanCodec,
+    payload: object,
+    frame_id: int,
+    hex_data: str | None,
+    request: pytest.FixtureRequest,
 ) -> None:
     msg = codec.encode(payload)  # type: ignore[arg-type]
     assert msg.arbitration_id == frame_id
@@ -153,21 +168,31 @@ def test_golden_encode(
 
 
 def test_golden_decode_of_literal_frames(codec: CanCodec) -> None:
-    assert codec.decode(frame(STEERING_CMD_ID, bytes.fromhex("1a8890e807000000"))) == SteeringCommand(
-        request=-0.6, frame_seq=7, command_index=8, counter=8
+    assert codec.decode(
+        frame(STEERING_CMD_ID, bytes.fromhex("1a8890e807000000"))
+    ) == SteeringCommand(request=-0.6, frame_seq=7, command_index=8, counter=8)
+    state = codec.decode(
+        frame(VEHICLE_STATE_ID, with_crc(VEHICLE_STATE_ID, bytes.fromhex("55d2042efb7011")))
     )
-    state = codec.decode(frame(VEHICLE_STATE_ID, with_crc(VEHICLE_STATE_ID, bytes.fromhex("55d2042efb7011"))))
     assert isinstance(state, VehicleState)
     assert state.speed_mps == pytest.approx(12.34)
     assert state.steer_angle_rad == pytest.approx(-0.1234)
-    assert (state.frame_seq, state.episode_reset, state.episode_done, state.eps_fault, state.counter) == (
+    assert (
+        state.frame_seq,
+        state.episode_reset,
+        state.episode_done,
+        state.eps_fault,
+        state.counter,
+    ) == (
         0x1170,
         True,
         False,
         True,
         5,
     )
-    status = codec.decode(frame(SYSTEM_STATUS_ID, with_crc(SYSTEM_STATUS_ID, bytes.fromhex("11010203040a00"))))
+    status = codec.decode(
+        frame(SYSTEM_STATUS_ID, with_crc(SYSTEM_STATUS_ID, bytes.fromhex("11010203040a00")))
+    )
     assert status == Status(Node.SYSTEM, NodeState.RUNNING, 1, 2, 3, 4, 10, counter=1)
 
 
@@ -358,7 +383,9 @@ def test_extend_seq_recovers_the_full_number(reference: int, offset: int) -> Non
 def test_steering_round_trip(index: int, frame_seq: int, counter: int) -> None:
     codec = default_codec()
     decoded = codec.decode(codec.encode(SteeringCommand.from_index(index, frame_seq, counter)))
-    assert decoded == SteeringCommand(command_request(index), frame_seq % 2**32, index, counter % 16)
+    assert decoded == SteeringCommand(
+        command_request(index), frame_seq % 2**32, index, counter % 16
+    )
 
 
 @given(
@@ -430,9 +457,165 @@ def test_fuzz_random_frames_never_crash(
 
 @settings(max_examples=600)
 @given(arbitration_id=st.sampled_from(OUR_IDS), payload=st.binary(min_size=7, max_size=7))
-def test_fuzz_frames_with_valid_checksum_decode_within_limits(arbitration_id: int, payload: bytes) -> None:
+def test_fuzz_frames_with_valid_checksum_decode_within_limits(
+    arbitration_id: int, payload: bytes
+) -> None:
     # A correct CRC gets random payloads past the checksum, down to the signal checks.
     result = default_codec().check(frame(arbitration_id, with_crc(arbitration_id, payload)))
     _within_limits(result)
     if isinstance(result, Rejection):
         assert result.reason is RejectReason.OUT_OF_RANGE
+
+
+# --------------------------------------------------------------------------- the message table
+
+ODOMETER_DBC = """VERSION ""
+
+NS_ :
+\tCM_
+
+BS_:
+
+BU_: SENSOR SYSTEM_PC
+
+BO_ 1024 ODOMETER: 8 SENSOR
+ SG_ ODO_CRC : 0|8@1+ (1,0) [0|255] "" SYSTEM_PC
+ SG_ ODO_COUNTER : 8|4@1+ (1,0) [0|15] "" SYSTEM_PC
+ SG_ ODO_GEAR : 12|3@1+ (1,0) [0|7] "" SYSTEM_PC
+ SG_ ODO_PARKED : 15|1@1+ (1,0) [0|1] "" SYSTEM_PC
+ SG_ ODO_DISTANCE : 16|24@1+ (0.1,0) [0|1677721.5] "m" SYSTEM_PC
+ SG_ ODO_TRIP : 40|8@1+ (1,0) [0|255] "" SYSTEM_PC
+ SG_ ODO_STOPS : 48|16@1+ (1,0) [0|65535] "" SYSTEM_PC
+"""
+ODOMETER_ID = 0x400
+
+
+class Gear(enum.IntEnum):
+    PARK = 0
+    DRIVE = 1
+    REVERSE = 2
+
+
+@dataclass(frozen=True)
+class Odometer:
+    """A message the project does not have: declared in a test-only table and DBC."""
+
+    distance_m: float
+    gear: Gear
+    parked: bool
+    trip: int
+    stops: int
+    counter: int = 0
+
+
+ODOMETER_TABLE = (
+    MessageSpec(
+        ODOMETER_ID,
+        "ODOMETER",
+        Odometer,
+        checksum="ODO_CRC",
+        fields=(
+            Rounded("distance_m", "ODO_DISTANCE", digits=1),
+            Choice("gear", "ODO_GEAR", Gear),
+            Flag("parked", "ODO_PARKED"),
+            SeqNumber("trip", "ODO_TRIP", 256),
+            Saturating("stops", "ODO_STOPS", 65535),
+            Counter("counter", "ODO_COUNTER"),
+        ),
+    ),
+)
+
+
+def _codec_from(tmp_path: Path, dbc: str, table: tuple[MessageSpec, ...]) -> CanCodec:
+    path = tmp_path / "test.dbc"
+    path.write_text(dbc)
+    return CanCodec(path, table)
+
+
+def test_a_new_message_is_one_table_entry_plus_its_dbc(tmp_path: Path) -> None:
+    codec = _codec_from(tmp_path, ODOMETER_DBC, ODOMETER_TABLE)
+    sent = Odometer(1234.56, Gear.REVERSE, True, trip=300, stops=70000, counter=17)
+    msg = codec.encode(sent)
+    assert (msg.arbitration_id, msg.dlc, msg.is_extended_id) == (ODOMETER_ID, 8, False)
+    # byte 1: counter 17 % 16 = 1, gear 2 << 4, parked 1 << 7; distance 12346 = 0x00303A (0.1 m
+    # steps); trip 300 % 256 = 44 = 0x2C; stops saturated at 65535
+    body = bytes.fromhex("a13a30002cffff")
+    assert bytes(msg.data) == with_crc(ODOMETER_ID, body)
+    assert codec.name_of(ODOMETER_ID) == "ODOMETER" and codec.known_ids == {ODOMETER_ID}
+    got = codec.decode(msg)
+    assert isinstance(got, Odometer) and got.distance_m == pytest.approx(1234.6, abs=1e-9)
+    assert replace(got, distance_m=0.0) == Odometer(0.0, Gear.REVERSE, True, 44, 65535, 1)
+    assert type(got.gear) is Gear and got.parked is True
+    unknown_gear = with_crc(ODOMETER_ID, bytes.fromhex("513a30002cffff"))  # gear 5
+    result = codec.check(frame(ODOMETER_ID, unknown_gear))
+    assert result == Rejection(RejectReason.OUT_OF_RANGE, "ODO_GEAR 5", ODOMETER_ID)
+    with pytest.raises(CanMessageError, match="finite"):
+        codec.encode(Odometer(math.nan, Gear.PARK, False, 0, 0))
+    with pytest.raises(CanMessageError, match="no message in the table"):
+        codec.encode(SteeringCommand.from_index(5, frame_seq=1))
+
+
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], fields=ODOMETER_TABLE[0].fields[:-1]),),
+            "the table maps signals",
+            id="dbc-signal-not-mapped",
+        ),
+        pytest.param(
+            (
+                replace(
+                    ODOMETER_TABLE[0],
+                    fields=(*ODOMETER_TABLE[0].fields[:-1], Counter("counter", "ODO_COUNT")),
+                ),
+            ),
+            "the table maps signals",
+            id="signal-not-in-dbc",
+        ),
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], fields=ODOMETER_TABLE[0].fields[1:]),),
+            "the table maps signals",
+            id="field-dropped-with-its-signal",
+        ),
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], checksum="ODO_TRIP"),),
+            "the table maps signals",
+            id="checksum-named-twice",
+        ),
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], fixed={"gear": Gear.PARK}),),
+            "the table maps fields",
+            id="field-mapped-and-fixed",
+        ),
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], name="ODOMETER_2"),),
+            "must be ODOMETER_2",
+            id="name-differs",
+        ),
+        pytest.param(
+            (replace(ODOMETER_TABLE[0], frame_id=0x401),),
+            "no message with id 0x401",
+            id="id-not-in-dbc",
+        ),
+        pytest.param((ODOMETER_TABLE[0], ODOMETER_TABLE[0]), "declared twice", id="id-twice"),
+    ],
+)
+def test_a_table_that_disagrees_with_the_dbc_is_refused(
+    tmp_path: Path, table: tuple[MessageSpec, ...], match: str
+) -> None:
+    with pytest.raises(CanMessageError, match=match):
+        _codec_from(tmp_path, ODOMETER_DBC, table)
+
+
+def test_the_checksum_signal_must_be_byte_0(tmp_path: Path) -> None:
+    moved = ODOMETER_DBC.replace("ODO_CRC : 0|8", "ODO_CRC : 56|8").replace(
+        "ODO_STOPS : 48|16", "ODO_STOPS : 0|8"
+    )
+    with pytest.raises(CanMessageError, match="checksum signal ODO_CRC must be byte 0"):
+        _codec_from(tmp_path, moved, ODOMETER_TABLE)
+
+
+def test_the_packaged_table_covers_every_dbc_message(codec: CanCodec) -> None:
+    assert codec.known_ids == {m.frame_id for m in codec.database.messages}
+    assert [spec.frame_id for spec in MESSAGES] == list(OUR_IDS)

@@ -66,14 +66,18 @@ class Proc:
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                raise AssertionError(f"no matching line from {self.args[:4]} in {timeout_s} s: {self.seen[-5:]}")
+                raise AssertionError(
+                    f"no matching line from {self.args[:4]} in {timeout_s} s: {self.seen[-5:]}"
+                )
             try:
                 line = self.lines.get(timeout=remaining)
             except queue.Empty:
                 continue
             if line is None:
                 err = self.popen.stderr.read() if self.popen.stderr else ""
-                raise AssertionError(f"{self.args[:4]} ended ({self.popen.poll()}): {self.seen[-5:]} {err}")
+                raise AssertionError(
+                    f"{self.args[:4]} ended ({self.popen.poll()}): {self.seen[-5:]} {err}"
+                )
             self.seen.append(line)
             if predicate(line):
                 return line
@@ -191,9 +195,10 @@ def test_two_clients_exchange_frames_without_loss_and_the_log_decodes(
 def test_can_player_replays_the_log_file(procs: list[Proc], tmp_path: Path) -> None:
     log = tmp_path / "short.log"
     box, url = start_box(procs, "--port", "0", "--log", str(log))
-    with SteeringSender.open(CanBusConfig("remote", url)) as tx, SteeringReceiver.open(
-        CanBusConfig("remote", url), Eps(0.5, 10.0, watchdog_s=60.0)
-    ) as rx:
+    with (
+        SteeringSender.open(CanBusConfig("remote", url)) as tx,
+        SteeringReceiver.open(CanBusConfig("remote", url), Eps(0.5, 10.0, watchdog_s=60.0)) as rx,
+    ):
         for seq in range(30):
             tx.send(seq % 11, seq)
         accepted = 0
@@ -203,20 +208,38 @@ def test_can_player_replays_the_log_file(procs: list[Proc], tmp_path: Path) -> N
         assert accepted == 30
     assert stop_box(box)["frames"] == 30
     player = Proc(
-        [sys.executable, "-m", "can.player", "-i", "virtual", "-c", f"replay-{uuid.uuid4().hex}", "--ignore-timestamps", "-v", str(log)]
+        [
+            sys.executable,
+            "-m",
+            "can.player",
+            "-i",
+            "virtual",
+            "-c",
+            f"replay-{uuid.uuid4().hex}",
+            "--ignore-timestamps",
+            "-v",
+            str(log),
+        ]
     )
     procs.append(player)
     code, lines, err = player.finish()
     assert code == 0, err
-    replayed = [line for line in lines if "ID:" in line and line.split("ID:")[1].split()[0] == "100"]
+    replayed = [
+        line for line in lines if "ID:" in line and line.split("ID:")[1].split()[0] == "100"
+    ]
     assert len(replayed) == 30
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
-def test_other_log_formats_read_back_with_python_can(procs: list[Proc], tmp_path: Path, suffix: str) -> None:
+def test_other_log_formats_read_back_with_python_can(
+    procs: list[Proc], tmp_path: Path, suffix: str
+) -> None:
     log = tmp_path / f"traffic{suffix}"
     box, url = start_box(procs, "--port", "0", "--log", str(log))
-    with SteeringSender.open(CanBusConfig("remote", url)) as tx, can.Bus(interface="remote", channel=url) as watcher:
+    with (
+        SteeringSender.open(CanBusConfig("remote", url)) as tx,
+        can.Bus(interface="remote", channel=url) as watcher,
+    ):
         for seq in range(10):
             tx.send(5, seq)
         got = 0
@@ -230,7 +253,7 @@ def test_other_log_formats_read_back_with_python_can(procs: list[Proc], tmp_path
     assert [d.frame_seq for d in decoded if isinstance(d, SteeringCommand)] == list(range(10))
 
 
-# --------------------------------------------------------------------------- a client we did not write
+# ------------------------------------------------------------------------ a client we did not write
 
 
 def test_python_can_logger_reads_our_frames(procs: list[Proc]) -> None:
@@ -251,7 +274,9 @@ def test_python_can_logger_reads_our_frames(procs: list[Proc]) -> None:
         arbitration_id = int(line.split("ID:")[1].split()[0], 16)
         msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
         decoded.append(default_codec().decode(msg))
-    assert [d.frame_seq for d in decoded if isinstance(d, SteeringCommand)] == list(range(1000, 1000 + count))
+    assert [d.frame_seq for d in decoded if isinstance(d, SteeringCommand)] == list(
+        range(1000, 1000 + count)
+    )
     logger.popen.send_signal(signal.SIGINT)
     code, _, err = logger.finish()
     assert code == 0, err
@@ -292,13 +317,18 @@ def test_garbage_connections_do_not_take_the_hub_down(procs: list[Proc]) -> None
     with socket.create_connection(("127.0.0.1", port), timeout=5) as junk:
         junk.sendall(b"\x00\xff garbage that is not HTTP\r\n\r\n")
         junk.recv(1024)  # the server answers (400) or closes; either way it is still up
-    with SteeringSender.open(CanBusConfig("remote", url)) as tx, can.Bus(interface="remote", channel=url) as watcher:
+    with (
+        SteeringSender.open(CanBusConfig("remote", url)) as tx,
+        can.Bus(interface="remote", channel=url) as watcher,
+    ):
         tx.send(5, 1)
         assert watcher.recv(TIMEOUT_S) is not None
     assert stop_box(box)["frames"] == 1
 
 
-def test_socketcan_bridge_fails_clearly_without_the_device(capsys: pytest.CaptureFixture[str]) -> None:
+def test_socketcan_bridge_fails_clearly_without_the_device(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     assert main(["--port", "0", "--socketcan", "rlsteernodev0"]) == 2
     err = capsys.readouterr().err
     assert "converter-box: error:" in err and "socketcan rlsteernodev0" in err
@@ -314,14 +344,27 @@ def test_port_in_use_is_a_clear_error(capsys: pytest.CaptureFixture[str]) -> Non
     assert "in use" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["--log", "traffic.txt"], ["--log", "traffic"], ["--port", "70000"]])
+@pytest.mark.parametrize(
+    "argv", [["--log", "traffic.txt"], ["--log", "traffic"], ["--port", "70000"]]
+)
 def test_bad_options_are_clear_errors(capsys: pytest.CaptureFixture[str], argv: list[str]) -> None:
     assert main(argv) == 2
     assert capsys.readouterr().err.startswith("converter-box: error:")
 
 
 def test_duration_flag_stops_by_itself(procs: list[Proc]) -> None:
-    box = Proc([sys.executable, "-m", "bridge.converter_box", "--port", "0", "--duration-s", "0.3", "--json"])
+    box = Proc(
+        [
+            sys.executable,
+            "-m",
+            "bridge.converter_box",
+            "--port",
+            "0",
+            "--duration-s",
+            "0.3",
+            "--json",
+        ]
+    )
     procs.append(box)
     code, lines, err = box.finish()
     assert code == 0, err
@@ -381,7 +424,10 @@ def test_a_client_killed_mid_traffic_leaves_no_bus_behind_in_the_hub(procs: list
     victim = Proc([sys.executable, "-c", VICTIM, url])
     procs.append(victim)
     victim.wait_line(lambda s: s == "victim ready")
-    with SteeringSender.open(CanBusConfig("remote", url)) as tx, can.Bus(interface="remote", channel=url) as watcher:
+    with (
+        SteeringSender.open(CanBusConfig("remote", url)) as tx,
+        can.Bus(interface="remote", channel=url) as watcher,
+    ):
         for seq in range(N_TRAFFIC):  # traffic towards the victim while it dies
             tx.send(5, seq)
             if seq == 100:
@@ -432,7 +478,9 @@ def test_the_traffic_logger_takes_every_queued_frame_when_it_stops() -> None:
     sender = can.Bus(interface="virtual", channel=HUB_CHANNEL, receive_own_messages=False)
     try:
         for i in range(300):
-            sender.send(can.Message(arbitration_id=0x100, data=bytes([i % 256] * 8), is_extended_id=False))
+            sender.send(
+                can.Message(arbitration_id=0x100, data=bytes([i % 256] * 8), is_extended_id=False)
+            )
     finally:
         sender.shutdown()
     box_logger.stop()

@@ -23,7 +23,7 @@ from bridge.frame import (
     encode_header,
     peek_seq,
 )
-from bridge.noise import Effect, FieldMode, NoiseRecord
+from bridge.noise.record import Effect, FieldMode, NoiseRecord
 from bridge.video_tool import road_pattern
 
 RECORD = NoiseRecord(
@@ -86,13 +86,19 @@ def test_round_trip_colour(image: np.ndarray, wire: tuple[bytes, bytes]) -> None
     assert np.abs(frame.image.astype(int) - image.astype(int)).mean() < 4.0
 
 
-def test_colour_frame_decoded_to_luma_on_request(image: np.ndarray, wire: tuple[bytes, bytes]) -> None:
+def test_colour_frame_decoded_to_luma_on_request(
+    image: np.ndarray, wire: tuple[bytes, bytes]
+) -> None:
     jpeg, header = wire
     frame = decode_frame(jpeg, header, gray=True)
-    assert frame.image.shape == (240, 320) and frame.header.channels == 3  # the header says what was sent
+    assert (
+        frame.image.shape == (240, 320) and frame.header.channels == 3
+    )  # the header says what was sent
     colour = decode_frame(jpeg, header).image
     luma = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(int)
-    assert np.abs(frame.image.astype(int) - luma).max() <= 2  # the JPEG's own Y plane, not a recolouring
+    assert (
+        np.abs(frame.image.astype(int) - luma).max() <= 2
+    )  # the JPEG's own Y plane, not a recolouring
     with pytest.raises(FrameError):
         decode_frame(jpeg[: len(jpeg) // 2], header, gray=True)
 

@@ -11,16 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bridge.errors import FrameError, LinkConfigError
-from bridge.noise import (
-    PRESET_ORDER,
-    PRESETS,
-    AnalogLink,
-    Effect,
-    FieldMode,
-    NoiseConfig,
-    NoiseRecord,
-    psnr_db,
-)
+from bridge.noise.config import PRESET_ORDER, PRESETS, NoiseConfig
+from bridge.noise.line_pass import Frame, Lines, Pixels, Raster
+from bridge.noise.link import AnalogLink, psnr_db
+from bridge.noise.record import Effect, FieldMode, NoiseRecord
 from bridge.video_tool import road_pattern
 
 
@@ -57,7 +51,7 @@ def test_from_mapping() -> None:
     with pytest.raises(LinkConfigError, match="noise.drift_gain_rel"):
         NoiseConfig(drift_gain_rel="a lot")  # type: ignore[arg-type]
     with pytest.raises(LinkConfigError):
-        NoiseConfig.from_mapping(["svideo"])  # type: ignore[arg-type]
+        NoiseConfig.from_mapping(["svideo"])
 
 
 def test_bandwidth_formula() -> None:
@@ -302,24 +296,28 @@ def test_camera_on_monitor_path_effects() -> None:
 def test_line_jitter_is_what_resampling_gives(monkeypatch: pytest.MonkeyPatch) -> None:
     """Every line of a gray frame comes out moved by its drawn time-base error as cv2.remap
     (linear, replicated border) moves it, within remap's fixed-point rounding (1 level); the
-    shifts are read off the compiled pass's arguments."""
-    import bridge.noise as noise_module
+    shifts are read off the line pass's arguments."""
+    import bridge.noise.link as link_module
 
     shifts: list[np.ndarray] = []
+    line_pass = link_module.analog_pass
 
-    def spy(*args: object) -> None:
-        shifts.append(np.array(args[7], copy=True))
-        noise_module_kernel(*args)
+    def spy(
+        raster: Raster, frame: Frame, lines: Lines, pixels: Pixels, scratch: np.ndarray
+    ) -> None:
+        shifts.append(np.array(lines.shift, copy=True))
+        line_pass(raster, frame, lines, pixels, scratch)
 
-    noise_module_kernel = noise_module.analog_pass
-    monkeypatch.setattr(noise_module, "analog_pass", spy)
+    monkeypatch.setattr(link_module, "analog_pass", spy)
     cfg = NoiseConfig(jitter_rms_px=0.8, jitter_wander_px=1.5)  # lines up to several px
     link = AnalogLink(cfg, np.random.default_rng(11))
     h, w = 240, 320
     xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     for f in [np.ascontiguousarray(f[:, :, 1]) for f in _frames(12)]:
         out = link.apply(f)[0]
-        ref = cv2.remap(f, xs + shifts[-1][:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ref = cv2.remap(
+            f, xs + shifts[-1][:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
         assert np.abs(out.astype(int) - ref.astype(int)).max() <= 1
         assert np.abs(out.astype(int) - f.astype(int)).max() >= 10  # the lines really moved
     assert max(float(np.abs(s).max()) for s in shifts) > 2.0

@@ -1,20 +1,34 @@
-"""The compiled analog-link pass against independent numpy / OpenCV forms of each step."""
+"""The analog link's line pass: each step against an independent numpy / OpenCV form, and the
+compiled kernel against its numpy reference, byte for byte."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.noise_kernels import MODE_COMBING, MODE_PROGRESSIVE, MODE_SINGLE_FIELD, analog_pass
+from bridge.noise.line_pass import (
+    MODE_COMBING,
+    MODE_PROGRESSIVE,
+    MODE_SINGLE_FIELD,
+    Frame,
+    Lines,
+    Pixels,
+    Raster,
+    analog_pass,
+    analog_pass_reference,
+    scratch_for,
+)
+from common.jit import NO_JIT
 
 IDENTITY = np.ones(1, np.float32)
 NONE_F32 = np.empty(0, np.float32)
 NONE_I16 = np.empty(0, np.int16)
 
 
-def run(
+def arguments(
     image: np.ndarray,
     *,
     luma_taps: np.ndarray = IDENTITY,
@@ -27,23 +41,38 @@ def run(
     sigma: float = 0.0,
     offset: float = 0.0,
     chroma_noise: np.ndarray = NONE_I16,
+    chroma_off: int = 0,
     previous: np.ndarray | None = None,
     mode: int = MODE_PROGRESSIVE,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(output image, this frame's YCrCb / gray picture) of one call."""
+    src_is_bgr: bool | None = None,
+) -> tuple[Raster, Frame, Lines, Pixels, np.ndarray]:
+    """The line pass's arguments for one frame (fresh picture and output buffers)."""
     h, w = image.shape[:2]
     c = 1 if image.ndim == 2 else 3
     picture = np.empty(h * w * c, np.uint8)
-    out = np.empty(image.shape, np.uint8)
-    analog_pass(
-        np.ascontiguousarray(image).reshape(-1), h, w, c, c == 3, luma_taps, chroma_taps,
+    raster = Raster(h, w, c, c == 3 if src_is_bgr is None else src_is_bgr, mode)
+    frame = Frame(
+        src=np.ascontiguousarray(image).reshape(-1),
+        picture=picture,
+        previous=previous.reshape(-1) if previous is not None else picture,
+        have_previous=previous is not None,
+        out=np.empty(h * w * c, np.uint8),
+    )
+    lines = Lines(
+        luma_taps,
+        chroma_taps,
         shift if shift is not None else np.zeros(h, np.float32),
         line_gain if line_gain is not None else np.ones(h, np.float32),
-        static_gain, noise, noise_off, sigma, offset, chroma_noise, 0, picture,
-        previous.reshape(-1) if previous is not None else picture, previous is not None, mode,
-        out.reshape(-1), np.empty((9, w), np.float32),
-    )  # fmt: skip
-    return out, picture.reshape(image.shape)
+    )
+    pixels = Pixels(static_gain, noise, noise_off, sigma, offset, chroma_noise, chroma_off)
+    return raster, frame, lines, pixels, scratch_for(w)
+
+
+def run(image: np.ndarray, **kwargs: object) -> tuple[np.ndarray, np.ndarray]:
+    """(output image, this frame's YCrCb / gray picture) of one call."""
+    raster, frame, lines, pixels, scratch = arguments(image, **kwargs)  # type: ignore[arg-type]
+    analog_pass(raster, frame, lines, pixels, scratch)
+    return frame.out.reshape(image.shape), frame.picture.reshape(image.shape)
 
 
 def _image(seed: int, h: int, w: int, colour: bool) -> np.ndarray:
@@ -85,10 +114,14 @@ def test_line_shift_is_linear_resampling(seed: int, w: int, colour: bool, amplit
     xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     if colour:
         ycc = cv2.cvtColor(img, cv2.COLOR_BGR2YCrCb)
-        ref = cv2.remap(ycc, xs + shift[:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ref = cv2.remap(
+            ycc, xs + shift[:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
         assert np.abs(picture.astype(int) - ref).max() <= 2
     else:
-        ref = cv2.remap(img, xs + shift[:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ref = cv2.remap(
+            img, xs + shift[:, None], ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
         assert np.abs(out.astype(int) - ref).max() <= 1
 
 
@@ -126,7 +159,9 @@ def test_photometry_noise_rounding_and_saturation() -> None:
     assert out[-1, 0] == 255  # saturated, not wrapped
     static = np.linspace(0.0, 1.0, h * w).astype(np.float32)
     out, _ = run(flat, static_gain=static)
-    assert np.array_equal(out.reshape(-1), np.floor(100 * static.astype(np.float64) + 0.5).astype(np.uint8))
+    assert np.array_equal(
+        out.reshape(-1), np.floor(100 * static.astype(np.float64) + 0.5).astype(np.uint8)
+    )
     bank = np.random.default_rng(3).standard_normal(3 * h * w).astype(np.float32)
     out, _ = run(flat, noise=bank, noise_off=h * w, sigma=2.0)
     ref = np.clip(np.floor(100 + 2.0 * bank[h * w : 2 * h * w].astype(np.float64) + 0.5), 0, 255)
@@ -159,3 +194,57 @@ def test_interlace_modes() -> None:
     out, _ = run(bgr_b, previous=ycc_a, mode=MODE_COMBING)
     assert np.abs(out[1::2].astype(int) - bgr_a[1::2]).max() <= 2
     assert np.abs(out[0::2].astype(int) - bgr_b[0::2]).max() <= 2
+
+
+@pytest.mark.skipif(NO_JIT, reason="RLSTEER_NO_JIT: analog_pass is its reference")
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**16),
+    h=st.integers(2, 13),
+    w=st.integers(2, 70),
+    colour=st.booleans(),
+    bgr=st.booleans(),
+    half=st.integers(0, 4),
+    chroma_half=st.integers(0, 6),
+    amplitude=st.floats(0.0, 30.0),
+    mode=st.sampled_from([MODE_PROGRESSIVE, MODE_COMBING, MODE_SINGLE_FIELD]),
+    extras=st.booleans(),
+)
+def test_kernel_gives_the_bytes_of_its_numpy_reference(
+    seed: int, h: int, w: int, colour: bool, bgr: bool, half: int, chroma_half: int,
+    amplitude: float, mode: int, extras: bool,
+) -> None:  # fmt: skip
+    """Every step at once, taps wider than the line and shifts off the picture included: the
+    compiled pass and `analog_pass_reference` write the same picture and output."""
+    rng = np.random.default_rng(seed)
+    shape = (h, w, 3) if colour else (h, w)
+    image = rng.integers(0, 256, shape, dtype=np.uint8)
+    previous = rng.integers(0, 256, h * w * (3 if colour else 1), dtype=np.uint8)
+    n = h * w
+    kwargs: dict[str, object] = {
+        "luma_taps": cv2.getGaussianKernel(2 * half + 1, 0.4 + half).ravel().astype(np.float32),
+        "chroma_taps": cv2.getGaussianKernel(2 * chroma_half + 1, 0.5 + chroma_half)
+        .ravel()
+        .astype(np.float32),
+        "shift": rng.uniform(-amplitude, amplitude, h).astype(np.float32),
+        "line_gain": rng.uniform(0.3, 2.5, h).astype(np.float32),
+        "previous": previous if extras else None,
+        "mode": mode,
+        "src_is_bgr": bgr if colour else False,
+    }
+    if extras:
+        kwargs.update(
+            static_gain=rng.uniform(0.5, 1.2, n).astype(np.float32),
+            noise=rng.standard_normal(2 * n).astype(np.float32),
+            noise_off=int(rng.integers(0, n)),
+            sigma=float(rng.uniform(0.0, 9.0)),
+            offset=float(rng.uniform(-8.0, 8.0)),
+            chroma_noise=rng.integers(-6, 7, 4 * n).astype(np.int16),
+            chroma_off=int(rng.integers(0, n)),
+        )
+    compiled = arguments(image, **kwargs)  # type: ignore[arg-type]
+    reference = arguments(image, **kwargs)  # type: ignore[arg-type]
+    analog_pass(*compiled)
+    analog_pass_reference(*reference)
+    assert np.array_equal(compiled[1].picture, reference[1].picture)
+    assert np.array_equal(compiled[1].out, reference[1].out)

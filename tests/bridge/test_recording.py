@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from bridge.errors import FrameSourceError, RecordingError
 from bridge.frame import decode_frame, encode_frame
-from bridge.noise import AnalogLink
+from bridge.noise.link import AnalogLink
 from bridge.recording import (
     FILE_HEADER_SIZE,
     KIND_TELEMETRY,
@@ -205,7 +205,7 @@ def test_replay_is_deterministic(tmp_path: Path) -> None:
 def test_write_frame_of_an_analog_frame(tmp_path: Path) -> None:
     """A frame without JPEG (v4l2/file) is encoded on the way into the recording."""
     from bridge.frame import Frame, FrameFlags, FrameHeader
-    from bridge.noise import NoiseRecord
+    from bridge.noise.record import NoiseRecord
 
     img = road_pattern(96, 72, 0.0)
     hdr = FrameHeader(3, 0.12, 7, 96, 72, 3, NoiseRecord.analog(), FrameFlags.SYNTHETIC)

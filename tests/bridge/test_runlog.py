@@ -20,22 +20,14 @@ import pytest
 from rerun.chunk import RrdReader
 
 from bridge.errors import LinkConfigError, RunLogError
-from bridge.runlog import (
-    Entities,
-    RunLog,
-    RunLogConfig,
-    blueprint,
-    main,
-    merge_parts,
-    new_recording_id,
-    part_path,
-    read_back,
-    rerun_analytics_config_path,
-    rerun_cli,
-    rerun_cli_env,
-    road_edges,
-    verify,
-)
+from bridge.runlog.analytics import rerun_analytics_config_path
+from bridge.runlog.blueprint import blueprint
+from bridge.runlog.cli import main
+from bridge.runlog.config import RunLogConfig, new_recording_id
+from bridge.runlog.entities import Entities
+from bridge.runlog.log import RunLog, road_edges
+from bridge.runlog.merge import merge_parts, part_path, rerun_cli, rerun_cli_env, verify
+from bridge.runlog.readback import read_back
 
 WORKER = Path(__file__).with_name("runlog_worker.py")
 sys.path.insert(0, str(WORKER.parent))
@@ -429,7 +421,11 @@ def test_connect_streams_into_a_live_grpc_proxy(tmp_path: Path) -> None:
 
 
 def test_analytics_are_disabled_without_touching_the_users_config(tmp_path: Path) -> None:
-    code = "import os, bridge.runlog as r; print(os.environ['XDG_CONFIG_HOME']); print(r.rerun_analytics_config_path())"
+    # importing the module that imports rerun switches analytics off first
+    code = (
+        "import os, bridge.runlog.log, bridge.runlog.analytics as r; "
+        "print(os.environ['XDG_CONFIG_HOME']); print(r.rerun_analytics_config_path())"
+    )
     home = tmp_path / "home"
     home.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("XDG_CONFIG_HOME", "CI")}

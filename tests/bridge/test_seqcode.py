@@ -9,7 +9,8 @@ from hypothesis import strategies as st
 
 from bridge.errors import LinkConfigError
 from bridge.frame import decode_jpeg, encode_jpeg
-from bridge.noise import PRESET_ORDER, AnalogLink
+from bridge.noise.config import PRESET_ORDER
+from bridge.noise.link import AnalogLink
 from bridge.seqcode import (
     SEQ_MODULUS,
     SeqCode,

@@ -54,7 +54,9 @@ def poll_until(receiver: SteeringReceiver, accepted: int, rounds: int = 50) -> i
     return total
 
 
-def test_sender_counts_and_receiver_feeds_the_eps(buses: tuple[can.BusABC, can.BusABC, can.BusABC]) -> None:
+def test_sender_counts_and_receiver_feeds_the_eps(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
     system_bus, sim_bus, _ = buses
     eps = Eps(0.4, 1e6, watchdog_s=5.0)
     tx = SteeringSender(system_bus)
@@ -67,7 +69,9 @@ def test_sender_counts_and_receiver_feeds_the_eps(buses: tuple[can.BusABC, can.B
     assert tx.frames_sent == 40 and rx.frames_received == 40
 
 
-def test_injected_garbage_is_counted_by_the_eps(buses: tuple[can.BusABC, can.BusABC, can.BusABC]) -> None:
+def test_injected_garbage_is_counted_by_the_eps(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
     system_bus, sim_bus, injector = buses
     eps = Eps(0.4, 1e6, watchdog_s=5.0)
     tx = SteeringSender(system_bus)
@@ -79,7 +83,9 @@ def test_injected_garbage_is_counted_by_the_eps(buses: tuple[can.BusABC, can.Bus
     corrupt.data[4] ^= 0x01
     injector.send(corrupt)
     injector.send(can.Message(arbitration_id=0x7E0, data=b"\x01\x02", is_extended_id=False))
-    injector.send(can.Message(arbitration_id=STEERING_CMD_ID, data=b"\x00" * 3, is_extended_id=False))
+    injector.send(
+        can.Message(arbitration_id=STEERING_CMD_ID, data=b"\x00" * 3, is_extended_id=False)
+    )
     tx.send(4, 2)
     frames = 0
     for _ in range(50):
@@ -111,7 +117,9 @@ def test_heartbeats_reach_the_other_side(buses: tuple[can.BusABC, can.BusABC, ca
     assert eps.stats.ignored == 1 and eps.stats.rejected_total == 0
 
 
-def test_vehicle_state_receiver_rejects_duplicates(buses: tuple[can.BusABC, can.BusABC, can.BusABC]) -> None:
+def test_vehicle_state_receiver_rejects_duplicates(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
     system_bus, sim_bus, injector = buses
     tx, rx = VehicleStateSender(sim_bus), VehicleStateReceiver(system_bus)
     tx.send(VehicleState(5.0, 0.0, frame_seq=1))
@@ -248,7 +256,13 @@ def test_a_node_shares_one_bus_between_its_two_ends(link_config: CanBusConfig) -
         worker.join(30.0)
         assert not worker.is_alive() and failures == []
         assert [s.frame_seq for s in states] == list(range(n))
-        assert eps.stats.accepted == n and eps.stats.rejected_total == 0 and eps.last_frame_seq == n - 1
+        assert (
+            eps.stats.accepted == n
+            and eps.stats.rejected_total == 0
+            and eps.last_frame_seq == n - 1
+        )
         assert eps.stats.ignored == 0  # the simulator's own VEHICLE_STATEs never came back to it
-        assert state_rx.stats.ignored == 0 and state_rx.stats.rejected_total == 0  # nor the commands
+        assert (
+            state_rx.stats.ignored == 0 and state_rx.stats.rejected_total == 0
+        )  # nor the commands
     assert system_bus._is_shutdown and simulator_bus._is_shutdown

@@ -212,8 +212,10 @@ def test_publisher_restart_is_picked_up(
     port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     sub_side, pub_side = (
-        ("--zenoh-listen", "--zenoh-connect") if subscriber_listens else ("--zenoh-connect", "--zenoh-listen")
-    )  # fmt: skip
+        ("--zenoh-listen", "--zenoh-connect")
+        if subscriber_listens
+        else ("--zenoh-connect", "--zenoh-listen")
+    )
     record = tmp_path / "restart.rlsrec"
     sub = _start(
         procs, "subscribe", sub_side, endpoint, "--frames", "45", "--min-restarts", "1",

@@ -196,7 +196,9 @@ def test_names_are_resolved_when_the_session_opens(monkeypatch: pytest.MonkeyPat
     check(ZenohConfig(listen=("tcp/localhost:7447",), allow_remote=True))  # resolves to loopback
     with pytest.raises(LinkConfigError, match="cannot resolve"):
         check(ZenohConfig(listen=("tcp/no-such-host.invalid:7447",), allow_remote=True))
-    check(ZenohConfig(connect=("tcp/no-such-host.invalid:7447",), allow_remote=True))  # zenoh retries a connect
+    check(
+        ZenohConfig(connect=("tcp/no-such-host.invalid:7447",), allow_remote=True)
+    )  # zenoh retries a connect
     real = socket.getaddrinfo
 
     def wildcard(host: str, *a: object, **k: object) -> object:

@@ -48,17 +48,38 @@ def test_wrong_kinds_are_named(value: Any, kind: Any, problem: str) -> None:
 
 @pytest.mark.parametrize(
     ("value", "kind"),
-    [(3, int), (3, float), (2.5, float), (True, bool), ("s", str), (None, float | None), ([1, 2.5], list[float]), ({}, Inner), ("anything", Any)],
+    [
+        (3, int),
+        (3, float),
+        (2.5, float),
+        (True, bool),
+        ("s", str),
+        (None, float | None),
+        ([1, 2.5], list[float]),
+        ({}, Inner),
+        ("anything", Any),
+    ],
 )
 def test_right_kinds_pass(value: Any, kind: Any) -> None:
     assert value_problem(value, kind) is None
 
 
 def test_nested_tables_and_arrays_name_the_wrong_part() -> None:
-    assert table_problem(Outer, {"rate_hz": 2, "inner": {"rows": [1, "b"]}}) == ("inner.rows[1]", "expected an integer, got 'b'")
-    assert table_problem(Outer, {"inner": {"bins": 2.5}}) == ("inner.bins", "expected an integer, got 2.5")
-    assert table_problem(Outer, {"on": False, "unknown": object()}) is None  # unknown keys are the loader's
-    assert named_problem([[0, 0], [1, "y"]], list[list[float]], "points_m") == ("points_m[1][1]", "expected a number, got 'y'")
+    assert table_problem(Outer, {"rate_hz": 2, "inner": {"rows": [1, "b"]}}) == (
+        "inner.rows[1]",
+        "expected an integer, got 'b'",
+    )
+    assert table_problem(Outer, {"inner": {"bins": 2.5}}) == (
+        "inner.bins",
+        "expected an integer, got 2.5",
+    )
+    assert (
+        table_problem(Outer, {"on": False, "unknown": object()}) is None
+    )  # unknown keys are the loader's
+    assert named_problem([[0, 0], [1, "y"]], list[list[float]], "points_m") == (
+        "points_m[1][1]",
+        "expected a number, got 'y'",
+    )
 
 
 def test_long_values_are_cut_in_messages() -> None:

@@ -20,24 +20,36 @@ from system_pc.process import build_parser as system_parser
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = shutil.which("docker-compose")
-pytestmark = pytest.mark.skipif(COMPOSE is None, reason="Debian's docker-compose is not installed (.ci/run installs it)")
+pytestmark = pytest.mark.skipif(
+    COMPOSE is None, reason="Debian's docker-compose is not installed (.ci/run installs it)"
+)
 
 
 def _config(*files: str) -> dict:
     args = [COMPOSE or "docker-compose"]
     for f in files:
         args += ["-f", str(ROOT / f)]
-    out = subprocess.run([*args, "config"], capture_output=True, text=True, cwd=ROOT, timeout=60, check=False)
+    out = subprocess.run(
+        [*args, "config"], capture_output=True, text=True, cwd=ROOT, timeout=60, check=False
+    )
     assert out.returncode == 0, out.stderr
     return yaml.safe_load(out.stdout)
 
 
-PARSERS = {"converter-box": converter_parser, "simulator-pc": simulator_parser, "system-pc": system_parser}
+PARSERS = {
+    "converter-box": converter_parser,
+    "simulator-pc": simulator_parser,
+    "system-pc": system_parser,
+}
 
 
 @pytest.mark.parametrize(
     "files",
-    [("docker-compose.yml",), ("docker-compose.yml", "docker-compose.socketcan.yml"), ("docker-compose.yml", "docker-compose.v4l2.yml")],
+    [
+        ("docker-compose.yml",),
+        ("docker-compose.yml", "docker-compose.socketcan.yml"),
+        ("docker-compose.yml", "docker-compose.v4l2.yml"),
+    ],
 )
 def test_compose_files_parse_and_their_commands_parse_too(files: tuple[str, ...]) -> None:
     cfg = _config(*files)
@@ -46,7 +58,9 @@ def test_compose_files_parse_and_their_commands_parse_too(files: tuple[str, ...]
     for name, parser in PARSERS.items():
         command = services[name]["command"]
         assert command[0] == name  # the console script of the same name
-        args = parser().parse_args(command[1:])  # every flag docker compose passes exists (SystemExit otherwise)
+        args = parser().parse_args(
+            command[1:]
+        )  # every flag docker compose passes exists (SystemExit otherwise)
         _links_accept(name, args, services[name].get("environment", {}))
 
 
@@ -59,7 +73,9 @@ def _links_accept(name: str, args: argparse.Namespace, environment: dict[str, st
     if name == "simulator-pc":
         ZenohConfig(listen=(args.zenoh_listen,), allow_remote=bool(args.zenoh_allow_remote))
     elif args.video == "zenoh":
-        ZenohConfig(connect=tuple(args.zenoh_connect or ()), allow_remote=bool(args.zenoh_allow_remote))
+        ZenohConfig(
+            connect=tuple(args.zenoh_connect or ()), allow_remote=bool(args.zenoh_allow_remote)
+        )
     config_from_args(args, env={k: str(v) for k, v in environment.items()})
 
 
@@ -77,7 +93,11 @@ def test_compose_runs_the_commands_rlsteer_loop_runs() -> None:
         if name != "converter-box":
             assert compose_cmd[1] == "run" and "run" in loop_cmd
         # the compose service uses the loop's own options (endpoints differ: service names there)
-        missing = flags(compose_cmd) - flags(loop_cmd) - {"--zenoh-allow-remote", "--allow-remote", "--rerun-recording-id"}
+        missing = (
+            flags(compose_cmd)
+            - flags(loop_cmd)
+            - {"--zenoh-allow-remote", "--allow-remote", "--rerun-recording-id"}
+        )
         assert not missing, f"{name}: compose passes options the loop never tests: {missing}"
 
 

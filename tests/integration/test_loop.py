@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
@@ -17,7 +17,8 @@ import pytest
 
 from bridge.can_bus import free_port
 from bridge.can_codec import STEERING_CMD_ID
-from bridge.runlog import read_back, verify
+from bridge.runlog.merge import verify
+from bridge.runlog.readback import read_back
 from system_pc.launcher import LaunchError, ManagedProcess
 from system_pc.learning.knowledge import load_knowledge
 from system_pc.loop import LoopConfig, commands, run_loop
@@ -36,7 +37,9 @@ class Loop:
         self.logs = tmp / "logs"
         self.procs: list[ManagedProcess] = []
 
-    def start(self, name: str, extra: tuple[str, ...] = (), ready: str | None = None) -> ManagedProcess:
+    def start(
+        self, name: str, extra: tuple[str, ...] = (), ready: str | None = None
+    ) -> ManagedProcess:
         p = ManagedProcess(name, self.cmds[name] + list(extra), log_dir=self.logs)
         self.procs.append(p)
         p.wait_for_line(ready or f"{name} ready", 60.0)
@@ -48,7 +51,7 @@ class Loop:
 
 
 @pytest.fixture
-def loop_factory(tmp_path: Path) -> Iterator[type[Loop]]:
+def loop_factory(tmp_path: Path) -> Iterator[Callable[..., Loop]]:
     made: list[Loop] = []
 
     def make(**kw: object) -> Loop:
@@ -56,7 +59,7 @@ def loop_factory(tmp_path: Path) -> Iterator[type[Loop]]:
         made.append(lp)
         return lp
 
-    yield make  # type: ignore[misc]
+    yield make
     for lp in made:
         lp.close()
 
@@ -69,7 +72,16 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     sim, system = summary["processes"]["simulator-pc"], summary["processes"]["system-pc"]
     assert sim["frames"] >= 10_000 and sim["eps"]["accepted"] >= 9_990
     # every step of the simulator's frame loop is timed (bench/loop.py prints them)
-    stages = {"render", "noise", "encode", "state_send", "publish", "log", "command_wait", "step"}  # lockstep: no pace
+    stages = {
+        "render",
+        "noise",
+        "encode",
+        "state_send",
+        "publish",
+        "log",
+        "command_wait",
+        "step",
+    }  # lockstep: no pace
     assert set(sim["stage_ms_p50"]) == stages and set(sim["stage_ms_p99"]) == stages
     assert all(0 < sim["stage_ms_p50"][k] <= sim["stage_ms_p99"][k] for k in stages)
     assert sim["eps_rejected_total"] == 0 and system["video_corrupt"] == 0
@@ -78,10 +90,17 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     rrd = Path(summary["rerun"])
     verify(rrd)
     logged = read_back(rrd).rows
-    for entity in ("/camera/noisy", "/learning/reward", "/learning/action", "/map/vehicle", "/driving/lateral_error_m"):
+    for entity in (
+        "/camera/noisy",
+        "/learning/reward",
+        "/learning/action",
+        "/map/vehicle",
+        "/driving/lateral_error_m",
+    ):
         assert logged.get(entity, 0) > 0, entity
     # the converter box's CAN log decodes with cantools
     db = cantools.database.load_file(str(DBC))
+    assert isinstance(db, cantools.database.can.Database)
     with can.LogReader(str(run / "can.log")) as reader:
         names = {db.get_message_by_frame_id(m.arbitration_id).name for m in reader}
     assert {"STEERING_CMD", "VEHICLE_STATE"} <= names
@@ -93,8 +112,13 @@ def test_rlsteer_loop_learns_in_lockstep_and_the_knowledge_drives_greedily(tmp_p
     # seeds 1-12 in-process), where a constant epsilon had left it 29 times in seed 8.
     evaluation = run_loop(
         LoopConfig(
-            actions=1000, run_dir=tmp_path / "eval", knowledge=run / "knowledge.db", rerun=False, seed=7,
-            extra_system_args=("--no-learn",), extra_simulator_args=("--fixed-start",),
+            actions=1000,
+            run_dir=tmp_path / "eval",
+            knowledge=run / "knowledge.db",
+            rerun=False,
+            seed=7,
+            extra_system_args=("--no-learn",),
+            extra_simulator_args=("--fixed-start",),
         )
     )
     esys = evaluation["processes"]["system-pc"]
@@ -116,13 +140,17 @@ def _fault_after(sim: ManagedProcess, t0: float, can_log: Path) -> str:
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
         try:
-            line = sim.wait_for_line("simulator-pc eps fault", max(0.01, deadline - time.monotonic()))
+            line = sim.wait_for_line(
+                "simulator-pc eps fault", max(0.01, deadline - time.monotonic())
+            )
         except LaunchError:
             break
         if float(line.rsplit("(at ", 1)[1].split(" s)")[0]) >= t0:
             return line
     try:
-        steering: object = [m.timestamp for m in can.LogReader(str(can_log)) if m.arbitration_id == STEERING_CMD_ID]
+        steering: object = [
+            m.timestamp for m in can.LogReader(str(can_log)) if m.arbitration_id == STEERING_CMD_ID
+        ]
     except Exception as exc:  # the hub is still writing it
         steering = [f"unreadable: {exc}"]
     pytest.fail(
@@ -131,11 +159,15 @@ def _fault_after(sim: ManagedProcess, t0: float, can_log: Path) -> str:
     )
 
 
-def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(loop_factory: type[Loop]) -> None:
+def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(
+    loop_factory: Callable[..., Loop],
+) -> None:
     lp = loop_factory(mode="realtime")
     lp.start("converter-box")
     sim = lp.start("simulator-pc", ("--fps", "50"))
-    system = lp.start("system-pc", ("--checkpoint-every", "100", "--progress-every", "50", "--max-actions", "0"))
+    system = lp.start(
+        "system-pc", ("--checkpoint-every", "100", "--progress-every", "50", "--max-actions", "0")
+    )
     system.wait_for_line("progress 350", 60.0)  # three checkpoints written by now
     system.kill()  # SIGKILL: no goodbye, no final checkpoint
     t_kill = time.monotonic()  # CLOCK_MONOTONIC, as the simulator's `at` stamps
@@ -155,11 +187,15 @@ def test_killed_system_pc_goes_neutral_and_resumes_from_its_checkpoint(loop_fact
     assert summary is not None and summary["resumed_updates"] == int(before.counts.sum())
     after = load_knowledge(kb)
     n = before.n_states
-    assert (after.counts[:n] >= before.counts).all()  # nothing learned before the checkpoint is lost
+    assert (
+        after.counts[:n] >= before.counts
+    ).all()  # nothing learned before the checkpoint is lost
     assert after.counts.sum() > before.counts.sum()
 
 
-def test_system_pc_carries_on_when_the_simulator_restarts(loop_factory: type[Loop]) -> None:
+def test_system_pc_carries_on_when_the_simulator_restarts(
+    loop_factory: Callable[..., Loop],
+) -> None:
     lp = loop_factory()
     lp.start("converter-box")
     sim = lp.start("simulator-pc", ("--max-frames", "300"))
@@ -188,7 +224,9 @@ print("garbage done", flush=True)
 """
 
 
-def test_corrupt_frames_and_garbage_can_are_counted_and_learning_continues(loop_factory: type[Loop]) -> None:
+def test_corrupt_frames_and_garbage_can_are_counted_and_learning_continues(
+    loop_factory: Callable[..., Loop],
+) -> None:
     lp = loop_factory(corrupt_fraction=0.05)
     lp.start("converter-box")
     sim = lp.start("simulator-pc")
@@ -209,7 +247,14 @@ def test_corrupt_frames_and_garbage_can_are_counted_and_learning_continues(loop_
 
 def test_recorded_wire_traffic_replays_deterministically(tmp_path: Path) -> None:
     rec = tmp_path / "wire.rlrec"
-    summary = run_loop(LoopConfig(actions=300, run_dir=tmp_path / "run", rerun=False, extra_system_args=("--record", str(rec))))
+    summary = run_loop(
+        LoopConfig(
+            actions=300,
+            run_dir=tmp_path / "run",
+            rerun=False,
+            extra_system_args=("--record", str(rec)),
+        )
+    )
     assert summary["actions"] == 300
     from system_pc.replay import replay
 
@@ -232,7 +277,17 @@ def test_recorded_wire_traffic_replays_deterministically(tmp_path: Path) -> None
     fresh = tmp_path / "replayed.db"
     assert rlsteer_main(["replay", str(rec), "--save", str(fresh), "--max-frames", "20"]) == 0
     assert load_knowledge(fresh).counts.sum() > 0
-    assert rlsteer_main(["replay", str(rec), "--save", str(fresh), "--max-frames", "20", "--overwrite"]) == 0
+    assert (
+        rlsteer_main(
+            ["replay", str(rec), "--save", str(fresh), "--max-frames", "20", "--overwrite"]
+        )
+        == 0
+    )
     # learning on from a base and saving it back is resuming it
-    assert rlsteer_main(["replay", str(rec), "--knowledge", str(kb), "--save", str(kb), "--max-frames", "20"]) == 0
+    assert (
+        rlsteer_main(
+            ["replay", str(rec), "--knowledge", str(kb), "--save", str(kb), "--max-frames", "20"]
+        )
+        == 0
+    )
     assert load_knowledge(kb).counts.sum() > 0

@@ -8,7 +8,14 @@ import cv2
 import numpy as np
 import pytest
 
+from common.jit import NO_JIT
 from simulator_pc.camera import Camera, CameraConfig
+from simulator_pc.camera_kernels import (
+    FrontVertices,
+    FrontView,
+    RoadTable,
+    front_polygons_reference,
+)
 from simulator_pc.errors import CameraConfigError
 from simulator_pc.road import Road, builtin_track
 
@@ -66,7 +73,9 @@ def test_offset_vehicle_sees_the_road_shifted_the_right_way() -> None:
     assert np.all(left_of_centre[[0, 2], row] > centred[[0, 2], row])
 
 
-def _edges_in_row(profile: np.ndarray, lo: float, hi: float, dark: float, bright: float) -> tuple[float, float]:
+def _edges_in_row(
+    profile: np.ndarray, lo: float, hi: float, dark: float, bright: float
+) -> tuple[float, float]:
     """Sub-pixel rising and falling crossings of the mid level inside [lo, hi]."""
     mid = (dark + bright) / 2
     a, b = max(int(lo) - 3, 0), min(int(hi) + 4, len(profile) - 1)
@@ -84,9 +93,16 @@ def _edges_in_row(profile: np.ndarray, lo: float, hi: float, dark: float, bright
 
 @pytest.mark.parametrize(
     ("track", "s", "d", "dyaw"),
-    [("gentle", 40.0, 0.0, 0.0), ("twisty", 150.0, 0.8, 0.05), ("mixed", 300.0, -1.0, -0.04), ("twisty", 60.0, -0.5, 0.45)],
+    [
+        ("gentle", 40.0, 0.0, 0.0),
+        ("twisty", 150.0, 0.8, 0.05),
+        ("mixed", 300.0, -1.0, -0.04),
+        ("twisty", 60.0, -0.5, 0.45),
+    ],
 )
-def test_rendered_mark_edges_within_one_pixel_of_ground_truth(track: str, s: float, d: float, dyaw: float) -> None:
+def test_rendered_mark_edges_within_one_pixel_of_ground_truth(
+    track: str, s: float, d: float, dyaw: float
+) -> None:
     road = builtin_track(track)
     cfg = CameraConfig(color="gray")
     cam = Camera(cfg)
@@ -101,13 +117,20 @@ def test_rendered_mark_edges_within_one_pixel_of_ground_truth(track: str, s: flo
         for v in range(cfg.height_px):
             lo, hi = truth.edges[m, v]
             # marks at least 2.5 px wide and well inside the image, away from the horizon
-            if not (np.isfinite(lo) and np.isfinite(hi)) or hi - lo < 2.5 or lo < 4 or hi > cfg.width_px - 4:
+            if (
+                not (np.isfinite(lo) and np.isfinite(hi))
+                or hi - lo < 2.5
+                or lo < 4
+                or hi > cfg.width_px - 4
+            ):
                 continue
             if v < cfg.horizon_v_px + 15:
                 continue
             # area sampling and row-centre sampling differ where an edge runs nearly along the
             # row: compare only edges steeper than 1.5 px per row
-            if v + 1 < cfg.height_px and not np.all(np.abs(truth.edges[m, v + 1] - truth.edges[m, v]) <= 1.5):
+            if v + 1 < cfg.height_px and not np.all(
+                np.abs(truth.edges[m, v + 1] - truth.edges[m, v]) <= 1.5
+            ):
                 continue
             rise, fall = _edges_in_row(img[v], lo, hi, dark, bright)
             if math.isnan(rise) or math.isnan(fall):
@@ -128,7 +151,9 @@ def test_dashes_move_as_the_vehicle_travels() -> None:
     np.testing.assert_array_equal(a, c)  # one dash period later the picture repeats
 
 
-@pytest.mark.parametrize(("w", "h", "color"), [(320, 240, "bgr"), (768, 576, "gray"), (640, 480, "bgr")])
+@pytest.mark.parametrize(
+    ("w", "h", "color"), [(320, 240, "bgr"), (768, 576, "gray"), (640, 480, "bgr")]
+)
 def test_sizes_and_colour_modes(w: int, h: int, color: str) -> None:
     cam = Camera(CameraConfig(width_px=w, height_px=h, color=color))
     img = cam.render(STRAIGHT, 20.0, 0.0, 0.0)
@@ -148,14 +173,25 @@ def test_camera_far_off_the_road_renders_without_error() -> None:
 
 
 @pytest.mark.parametrize(
-    "kw", [{"width_px": 1000}, {"hfov_deg": 1.0}, {"color": "rgba"}, {"pitch_deg": -10.0, "hfov_deg": 20.0, "height_px": 24}]
+    "kw",
+    [
+        {"width_px": 1000},
+        {"hfov_deg": 1.0},
+        {"color": "rgba"},
+        {"pitch_deg": -10.0, "hfov_deg": 20.0, "height_px": 24},
+    ],
 )
 def test_impossible_cameras_raise(kw: dict[str, object]) -> None:
     with pytest.raises(CameraConfigError):
         CameraConfig(**kw)  # type: ignore[arg-type]
 
 
-POSES = [("gentle", 40.0, 0.0, 0.0), ("twisty", 150.0, 0.8, 0.05), ("mixed", 300.0, -1.0, -0.04), ("twisty", 60.0, -0.5, 0.45)]
+POSES = [
+    ("gentle", 40.0, 0.0, 0.0),
+    ("twisty", 150.0, 0.8, 0.05),
+    ("mixed", 300.0, -1.0, -0.04),
+    ("twisty", 60.0, -0.5, 0.45),
+]
 
 
 @pytest.mark.parametrize("color", ["gray", "bgr"])
@@ -198,44 +234,27 @@ def test_every_render_returns_a_new_frame() -> None:
     assert not np.array_equal(first, second)
 
 
-def _front_reference(args: tuple) -> tuple[float, float, np.ndarray]:  # type: ignore[type-arg]
-    """The in-front geometry as plain numpy, from `front_polygons`'s own arguments."""
-    (stations, table, steps, inv_ds, length, closed, station, d_m, sign, real, first, px, py, yaw,
-     g2f, const, erode, lim) = args[:18]  # fmt: skip
-    s = np.mod(stations, length) if closed else stations
-    u = s * inv_ds
-    i = np.clip(u.astype(np.intp), 0, len(table) - 2)
-    rows = (table[i] + (u - i)[:, None] * steps[i])[station]
-    rows[:, 2:4] *= d_m[:, None]
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    ground = np.array([[cy, -sy], [sy, cy], [sy, cy], [-cy, sy], [-(px * cy + py * sy), px * sy - py * cy]])
-    fill = ground @ g2f
-    fill[4] += const
-    xyz = rows @ fill
-    p = xyz[:, :2] / xyz[:, 2:3]
-    t = np.zeros_like(p)
-    t[1:-1] = p[2:] - p[:-2]
-    t *= (erode / np.maximum(np.hypot(t[:, 0], t[:, 1]), 1e-12))[:, None]
-    q = p + np.stack([-t[:, 1], t[:, 0]], axis=1) + sign[:, None] * t
-    return float(xyz[:, 2].min()), float(xyz[first, 2].max()), np.rint(np.clip(q[real], -lim, lim)).astype(np.int32)
-
-
-def test_compiled_in_front_geometry_matches_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.skipif(NO_JIT, reason="RLSTEER_NO_JIT: front_polygons is its reference")
+def test_compiled_in_front_geometry_is_its_numpy_reference(monkeypatch: pytest.MonkeyPatch) -> None:
     """Every polygon vertex of the usual rendering path (stations -> road points -> projection
-    -> erosion, dash ends included -> fixed point) is what the numpy formulation gives, within
-    one fixed-point unit (1/16 supersampled pixel: sums in another order)."""
+    -> erosion, dash ends included -> fixed point) and both depths are what
+    `front_polygons_reference` gives, exactly, on five poses (closed and open roads)."""
     import simulator_pc.camera as camera_module
 
     compiled = camera_module.front_polygons
     checked = []
 
-    def spy(*args: object) -> tuple[float, float]:
-        z_min, z_first = compiled(*args)  # type: ignore[arg-type]
-        ref_min, ref_first, ref_pts = _front_reference(args)
-        out = args[-1]
-        assert isinstance(out, np.ndarray)
-        assert z_min == pytest.approx(ref_min, abs=1e-9) and z_first == pytest.approx(ref_first, abs=1e-9)
-        assert np.abs(out.astype(int) - ref_pts).max() <= 1
+    def spy(
+        stations: np.ndarray, road: RoadTable, vertices: FrontVertices, view: FrontView,
+        xyz: np.ndarray, uv: np.ndarray, out: np.ndarray,
+    ) -> tuple[float, float]:  # fmt: skip
+        z_min, z_first = compiled(stations, road, vertices, view, xyz, uv, out)
+        ref_out = np.empty_like(out)
+        ref_min, ref_first = front_polygons_reference(
+            stations, road, vertices, view, np.empty_like(xyz), np.empty_like(uv), ref_out
+        )
+        assert (z_min, z_first) == (ref_min, ref_first)
+        assert np.array_equal(out, ref_out)
         checked.append(len(out))
         return z_min, z_first
 

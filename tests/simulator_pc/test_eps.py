@@ -42,7 +42,14 @@ def steer_frame(index: int, frame_seq: int, counter: int) -> can.Message:
 
 @pytest.mark.parametrize(
     ("max_steer", "rate", "watchdog"),
-    [(0.0, 1.0, 0.1), (-0.5, 1.0, 0.1), (math.inf, 1.0, 0.1), (0.5, 0.0, 0.1), (0.5, math.nan, 0.1), (0.5, 1.0, 0.0)],
+    [
+        (0.0, 1.0, 0.1),
+        (-0.5, 1.0, 0.1),
+        (math.inf, 1.0, 0.1),
+        (0.5, 0.0, 0.1),
+        (0.5, math.nan, 0.1),
+        (0.5, 1.0, 0.0),
+    ],
 )
 def test_impossible_parameters_are_refused(max_steer: float, rate: float, watchdog: float) -> None:
     with pytest.raises(VehicleConfigError):
@@ -160,12 +167,20 @@ def test_duplicate_stale_and_bad_frames_are_counted_by_reason() -> None:
     bad = steer_frame(5, 102, 5)
     bad.data[0] ^= 0x01
     assert not eps.on_frame(bad)
-    short = can.Message(arbitration_id=STEERING_CMD_ID, data=bytes(steer_frame(5, 102, 5).data)[:6], is_extended_id=False)
+    short = can.Message(
+        arbitration_id=STEERING_CMD_ID,
+        data=bytes(steer_frame(5, 102, 5).data)[:6],
+        is_extended_id=False,
+    )
     assert not eps.on_frame(short)
     assert not eps.on_frame(can.Message(arbitration_id=0x555, data=bytes(8), is_extended_id=False))
     stats = eps.stats
     assert (stats.accepted, stats.rejected_duplicate, stats.rejected_stale) == (2, 1, 2)
-    assert (stats.rejected_bad_checksum, stats.rejected_bad_dlc, stats.rejected_unknown_id) == (1, 1, 1)
+    assert (stats.rejected_bad_checksum, stats.rejected_bad_dlc, stats.rejected_unknown_id) == (
+        1,
+        1,
+        1,
+    )
     assert stats.rejected_counter == 3 and stats.rejected_other == 2
     assert stats.rejected_total == 6
     assert stats.as_dict()["rejected_total"] == 6

@@ -94,7 +94,13 @@ def test_progress_across_the_seam() -> None:
 @pytest.mark.parametrize("closed", [True, False])
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_generator_honours_limits_and_is_seeded(closed: bool, seed: int) -> None:
-    cfg = GeneratorConfig(seed=seed, length_m=500.0, max_curvature_1pm=0.04, max_curvature_rate_1pm2=0.005, closed=closed)
+    cfg = GeneratorConfig(
+        seed=seed,
+        length_m=500.0,
+        max_curvature_1pm=0.04,
+        max_curvature_rate_1pm2=0.005,
+        closed=closed,
+    )
     a, b = generate_road(cfg), generate_road(cfg)
     np.testing.assert_array_equal(a.x, b.x)
     assert a.max_abs_curvature_1pm <= 0.04 + 1e-9
@@ -119,7 +125,10 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 
 def test_track_file_segments_and_points(tmp_path: Path) -> None:
-    road = load_track(_write(tmp_path, """
+    road = load_track(
+        _write(
+            tmp_path,
+            """
 [track]
 closed = false
 lane_width_m = 3.5
@@ -133,17 +142,24 @@ length_m = 30
 kind = "arc"
 length_m = 31.4159265
 radius_m = -20.0
-"""))
+""",
+        )
+    )
     assert road.name == "track" and not road.closed
     assert road.length_m == pytest.approx(61.5, abs=0.3)
     assert road.half_width_m == 3.5 and road.mark_spec.period_m == 6.0
     assert float(road.heading_at(road.length_m)) == pytest.approx(-math.pi / 2, abs=0.02)
-    pts = load_track(_write(tmp_path, """
+    pts = load_track(
+        _write(
+            tmp_path,
+            """
 [track]
 closed = true
 [centreline]
 points_m = [[0, 0], [100, 0], [100, 80], [0, 80]]
-"""))
+""",
+        )
+    )
     assert pts.closed and pts.length_m > 300
 
 
@@ -152,42 +168,114 @@ points_m = [[0, 0], [100, 0], [100, 80], [0, 80]]
     [
         ("[track]\nclosed = true\n", "exactly one way"),
         ("closed = true\n", "'[track]' is missing"),
-        ("[track]\nclosed = 'yes'\n[[segment]]\nkind='straight'\nlength_m=5\n", "'track.closed': expected true or false, got 'yes'"),
+        (
+            "[track]\nclosed = 'yes'\n[[segment]]\nkind='straight'\nlength_m=5\n",
+            "'track.closed': expected true or false, got 'yes'",
+        ),
         ("[track]\nclosed = false\n[[segment]]\nkind='spiral'\nlength_m=5\n", "'segment[0].kind'"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=5\n", "'segment[0].radius_m' is missing"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=-5\n", "'segment[0].length_m' must be > 0"),
-        ("[track]\nclosed = true\n[[segment]]\nkind='straight'\nlength_m=50\n", "must end where it starts"),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=5\n",
+            "'segment[0].radius_m' is missing",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=-5\n",
+            "'segment[0].length_m' must be > 0",
+        ),
+        (
+            "[track]\nclosed = true\n[[segment]]\nkind='straight'\nlength_m=50\n",
+            "must end where it starts",
+        ),
         ("[track]\nclosed = true\nlane_width_m = 0.5\n[generator]\nseed=1\n", "lane_width_m"),
         ("[track]\nclosed = true\n[marks]\nwidth_m = 5.0\n[generator]\nseed=1\n", "table 'marks'"),
         ("[track\nclosed = true\n", "not valid TOML"),
         # non-finite and absurd lengths: no OverflowError, no terabyte allocation
-        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=inf\n", "'segment[0].length_m': expected a finite number, got inf"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=nan\n", "'segment[0].length_m': expected a finite number, got nan"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=1e12\n", "'segment[0].length_m' must be > 0 and <= 100000 m"),
-        ("[track]\nclosed = false\n" + "[[segment]]\nkind='straight'\nlength_m=60000\n" * 2, "'segment[1].length_m': the segments add up to more than 100000 m"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius_m=nan\n", "'segment[0].radius_m': expected a finite number"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='clothoid'\nlength_m=10\ncurvature_start_1pm=0\ncurvature_end_1pm=nan\n", "'segment[0].curvature_end_1pm'"),
-        ("[track]\nclosed = false\nx0_m = inf\n[[segment]]\nkind='straight'\nlength_m=10\n", "'track.x0_m': expected a finite number"),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=inf\n",
+            "'segment[0].length_m': expected a finite number, got inf",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=nan\n",
+            "'segment[0].length_m': expected a finite number, got nan",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=1e12\n",
+            "'segment[0].length_m' must be > 0 and <= 100000 m",
+        ),
+        (
+            "[track]\nclosed = false\n" + "[[segment]]\nkind='straight'\nlength_m=60000\n" * 2,
+            "'segment[1].length_m': the segments add up to more than 100000 m",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius_m=nan\n",
+            "'segment[0].radius_m': expected a finite number",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='clothoid'\nlength_m=10\n"
+            "curvature_start_1pm=0\ncurvature_end_1pm=nan\n",
+            "'segment[0].curvature_end_1pm'",
+        ),
+        (
+            "[track]\nclosed = false\nx0_m = inf\n[[segment]]\nkind='straight'\nlength_m=10\n",
+            "'track.x0_m': expected a finite number",
+        ),
         ("segment = [5]\n[track]\nclosed = false\n", "'segment[0]' must be a table"),
         ("centreline = 5\n[track]\nclosed = true\n", "'centreline' must be a table, got 5"),
-        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, 'a'], [0, 100]]\n", "'centreline.points_m[1][1]': expected a number, got 'a'"),
-        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, inf], [0, 100]]\n", "'centreline.points_m[1][1]': expected a finite number"),
-        ("[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [1e9, 0], [0, 1e9]]\n", "more than 100000 m"),
-        ("[track]\nclosed = true\n[generator]\nlength_m = inf\n", "'generator.length_m': expected a finite number"),
-        ("[track]\nclosed = true\n[generator]\nlength_m = 1e12\n", "length_m must be in [50, 100000]"),
-        ("[track]\nclosed = true\nstart_s_m = -3.0\n[generator]\nseed = 1\n", "'track.start_s_m' must be in [0,"),
-        ("[track]\nclosed = true\n[marks]\ndash_m = inf\n[generator]\nseed = 1\n", "'marks.dash_m': expected a finite number"),
+        (
+            "[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, 'a'], [0, 100]]\n",
+            "'centreline.points_m[1][1]': expected a number, got 'a'",
+        ),
+        (
+            "[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [100, inf], [0, 100]]\n",
+            "'centreline.points_m[1][1]': expected a finite number",
+        ),
+        (
+            "[track]\nclosed = true\n[centreline]\npoints_m = [[0, 0], [1e9, 0], [0, 1e9]]\n",
+            "more than 100000 m",
+        ),
+        (
+            "[track]\nclosed = true\n[generator]\nlength_m = inf\n",
+            "'generator.length_m': expected a finite number",
+        ),
+        (
+            "[track]\nclosed = true\n[generator]\nlength_m = 1e12\n",
+            "generator.length_m: must be in [50, 100000], got 1000000000000.0",
+        ),
+        (
+            "[track]\nclosed = true\nstart_s_m = -3.0\n[generator]\nseed = 1\n",
+            "'track.start_s_m' must be in [0,",
+        ),
+        (
+            "[track]\nclosed = true\n[marks]\ndash_m = inf\n[generator]\nseed = 1\n",
+            "'marks.dash_m': expected a finite number",
+        ),
         # a misspelt key would silently fall back to its default: named instead
-        ("[track]\nclosed = true\nlane_widht_m = 3.5\n[generator]\nseed = 1\n", "unknown field(s) 'track.lane_widht_m'"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius=40\n", "unknown field(s) 'segment[0].radius'"),
-        ("[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=10\nradius_m=40\n", "unknown field(s) 'segment[0].radius_m'"),
-        ("[track]\nclosed = true\n[marks]\ngap = 6\n[generator]\nseed = 1\n", "unknown field(s) 'marks.gap'"),
+        (
+            "[track]\nclosed = true\nlane_widht_m = 3.5\n[generator]\nseed = 1\n",
+            "unknown field(s) 'track.lane_widht_m'",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='arc'\nlength_m=10\nradius=40\n",
+            "unknown field(s) 'segment[0].radius'",
+        ),
+        (
+            "[track]\nclosed = false\n[[segment]]\nkind='straight'\nlength_m=10\nradius_m=40\n",
+            "unknown field(s) 'segment[0].radius_m'",
+        ),
+        (
+            "[track]\nclosed = true\n[marks]\ngap = 6\n[generator]\nseed = 1\n",
+            "unknown field(s) 'marks.gap'",
+        ),
         ("[track]\nclosed = true\n[generator]\nseeds = 1\n", "unknown field(s) 'generator.seeds'"),
-        ("[track]\nclosed = true\n[centreline]\npoints = [[0, 0], [1, 0]]\n", "unknown field(s) 'centreline.points'"),
+        (
+            "[track]\nclosed = true\n[centreline]\npoints = [[0, 0], [1, 0]]\n",
+            "unknown field(s) 'centreline.points'",
+        ),
         ("[track]\nclosed = true\n[generater]\nseed = 1\n", "unknown field(s) 'generater'"),
     ],
 )
-def test_malformed_track_files_name_file_field_and_problem(tmp_path: Path, text: str, needle: str) -> None:
+def test_malformed_track_files_name_file_field_and_problem(
+    tmp_path: Path, text: str, needle: str
+) -> None:
     p = _write(tmp_path, text)
     with pytest.raises(TrackFileError) as err:
         load_track(p)
@@ -203,8 +291,15 @@ def test_missing_track_file(tmp_path: Path) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(name=st.sampled_from(BUILTIN_TRACKS), s=st.floats(0.0, 1.0), d=st.floats(-4.0, 4.0), off=st.floats(-3.0, 3.0))
-def test_tracked_frenet_agrees_with_the_global_search(name: str, s: float, d: float, off: float) -> None:
+@given(
+    name=st.sampled_from(BUILTIN_TRACKS),
+    s=st.floats(0.0, 1.0),
+    d=st.floats(-4.0, 4.0),
+    off=st.floats(-3.0, 3.0),
+)
+def test_tracked_frenet_agrees_with_the_global_search(
+    name: str, s: float, d: float, off: float
+) -> None:
     road = TRACKS[name]
     s_m = s * road.length_m * 0.999
     x, y = road.to_world(s_m, d)

@@ -18,7 +18,14 @@ from simulator_pc.vehicle import (
 
 
 def _params(**kw: float) -> VehicleParams:
-    base = dict(name="t", wheelbase_m=2.5, speed_mps=10.0, max_steer_rad=0.3, steer_rate_limit_radps=100.0, steer_tau_s=0.0)
+    base = dict(
+        name="t",
+        wheelbase_m=2.5,
+        speed_mps=10.0,
+        max_steer_rad=0.3,
+        steer_rate_limit_radps=100.0,
+        steer_tau_s=0.0,
+    )
     base.update(kw)
     return VehicleParams(**base)  # type: ignore[arg-type]
 

@@ -52,7 +52,9 @@ def test_snapshot_round_trip_resumes_the_same_knowledge(tmp_path: Path) -> None:
     save_knowledge(path, learner.snapshot({"note": "test"}))
     snap = load_knowledge(path)
     resumed = Learner(LearnerConfig.from_mapping({"seed": 2}), snapshot=snap)
-    np.testing.assert_array_equal(resumed.agent.table.q[: snap.n_states], learner.agent.table.q[: snap.n_states])
+    np.testing.assert_array_equal(
+        resumed.agent.table.q[: snap.n_states], learner.agent.table.q[: snap.n_states]
+    )
     assert len(resumed.situations) == len(learner.situations)
     np.testing.assert_array_equal(resumed.situations.vectors, learner.situations.vectors)
     # the mark statistics came back too: the guided search is ready at once
@@ -64,13 +66,17 @@ def test_knowledge_of_another_granularity_is_refused(tmp_path: Path) -> None:
     _drive(learner, 50)
     path = tmp_path / "kb.db"
     save_knowledge(path, learner.snapshot())
-    other = LearnerConfig.from_mapping({"perception": {"acsd": {"lateral_bins": 11, "heading_bins": 1}}})
+    other = LearnerConfig.from_mapping(
+        {"perception": {"acsd": {"lateral_bins": 11, "heading_bins": 1}}}
+    )
     with pytest.raises(KnowledgeError, match="granularity"):
         Learner(other, snapshot=load_knowledge(path))
 
 
 def test_ranges_of_single_bin_dimensions_do_not_make_another_granularity(tmp_path: Path) -> None:
-    learner = Learner(LearnerConfig.from_mapping({"seed": 2, "perception": {"acsd": {"heading_range_rad": 0.1}}}))
+    learner = Learner(
+        LearnerConfig.from_mapping({"seed": 2, "perception": {"acsd": {"heading_range_rad": 0.1}}})
+    )
     _drive(learner, 30)
     path = tmp_path / "kb.db"
     save_knowledge(path, learner.snapshot())
@@ -78,7 +84,10 @@ def test_ranges_of_single_bin_dimensions_do_not_make_another_granularity(tmp_pat
     resumed = Learner(LearnerConfig.from_mapping({"seed": 2}), snapshot=load_knowledge(path))
     assert len(resumed.situations) == len(learner.situations)
     with pytest.raises(KnowledgeError, match="granularity"):
-        Learner(LearnerConfig.from_mapping({"perception": {"acsd": {"position_bins": 9}}}), snapshot=load_knowledge(path))
+        Learner(
+            LearnerConfig.from_mapping({"perception": {"acsd": {"position_bins": 9}}}),
+            snapshot=load_knowledge(path),
+        )
 
 
 def test_heading_term_of_the_reward() -> None:
@@ -96,7 +105,9 @@ def test_heading_term_of_the_reward() -> None:
     assert plain.reward(A()) == pytest.approx(1.0)
 
 
-@pytest.mark.parametrize("bad", [{"speed": 3}, {"agent": {"alpha": 2.0}}, {"perception": {"acsd": {"lateral_bins": 0}}}])
+@pytest.mark.parametrize(
+    "bad", [{"speed": 3}, {"agent": {"alpha": 2.0}}, {"perception": {"acsd": {"lateral_bins": 0}}}]
+)
 def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
     with pytest.raises((ConfigError, ValueError)):
         LearnerConfig.from_mapping(bad)
@@ -115,21 +126,37 @@ def test_malformed_config_is_a_clear_error(bad: dict[str, object]) -> None:
         ({"k_neighbours": "x"}, "learner.k_neighbours: expected an integer, got 'x'"),
         ({"situation_capacity": 0}, "learner.situation_capacity: must be >= 1, got 0"),
         ({"seed": 1.5}, "learner.seed: expected an integer, got 1.5"),
-        ({"perception": {"camera": {"homography": [1.0, "a"]}}}, "learner.perception.camera.homography[1]: expected a number, got 'a'"),
-        ({"agent": {"epsilon_final": "x"}}, "learner.agent.epsilon_final: expected a number, got 'x'"),
+        (
+            {"perception": {"camera": {"homography": [1.0, "a"]}}},
+            "learner.perception.camera.homography[1]: expected a number, got 'a'",
+        ),
+        (
+            {"agent": {"epsilon_final": "x"}},
+            "learner.agent.epsilon_final: expected a number, got 'x'",
+        ),
     ],
 )
 def test_mistyped_config_names_the_field(bad: object, message: str) -> None:
     with pytest.raises(ConfigError) as err:
-        LearnerConfig.from_mapping(bad)  # type: ignore[arg-type]
+        LearnerConfig.from_mapping(bad)
     assert str(err.value) == message
 
 
 def test_well_typed_config_is_accepted_with_integers_for_floats() -> None:
     config = LearnerConfig.from_mapping(
-        {"heading_weight": 1, "k_neighbours": 3, "agent": {"alpha": 0.5, "epsilon_final": None}, "perception": {"acsd": {"lateral_bins": 5}}}
+        {
+            "heading_weight": 1,
+            "k_neighbours": 3,
+            "agent": {"alpha": 0.5, "epsilon_final": None},
+            "perception": {"acsd": {"lateral_bins": 5}},
+        }
     )
-    assert (config.heading_weight, config.k_neighbours, config.agent.alpha, config.perception.acsd.lateral_bins) == (1.0, 3, 0.5, 5)
+    assert (
+        config.heading_weight,
+        config.k_neighbours,
+        config.agent.alpha,
+        config.perception.acsd.lateral_bins,
+    ) == (1.0, 3, 0.5, 5)
 
 
 def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
@@ -140,13 +167,16 @@ def test_greedy_policy_stays_on_the_road_after_a_ci_sized_budget() -> None:
     """
     import cv2
 
-    from bridge.noise import AnalogLink, NoiseConfig
+    from bridge.noise.config import NoiseConfig
+    from bridge.noise.link import AnalogLink
 
     road, params = builtin_track("gentle"), vehicle_preset("compact")
     links: dict[int, AnalogLink] = {}
 
     def camera(image: np.ndarray, seed: int) -> np.ndarray:
-        link = links.setdefault(seed, AnalogLink(NoiseConfig.preset("svideo"), np.random.default_rng(seed + 100)))
+        link = links.setdefault(
+            seed, AnalogLink(NoiseConfig.preset("svideo"), np.random.default_rng(seed + 100))
+        )
         noisy, _ = link.apply(image)
         ok, jpeg = cv2.imencode(".jpg", noisy, [cv2.IMWRITE_JPEG_QUALITY, 85])
         assert ok

@@ -2,14 +2,15 @@
 
 Frames: the baseline driving every built-in track with every vehicle preset, with a random
 steering perturbation (off-centre poses, heading errors), each run starting cold at a random pose,
-through the analog link and the JPEG codec (`system_pc.experiments.perception_accuracy`). To keep the suite fast
-this test renders 2 runs x 25 frames per track x vehicle = 450 frames per preset; the >= 1,000
-frame evaluation per preset is `bench/perception_accuracy.py` (its figures are in the report).
+through the analog link and the JPEG codec (`system_pc.experiments.perception_accuracy`). To keep
+the suite fast this test renders 2 runs x 25 frames per track x vehicle = 450 frames per preset;
+the >= 1,000 frame evaluation per preset is `bench/perception_accuracy.py` (its figures are in the
+report).
 
 The camera-on-monitor and harsh links see the screen in perspective; as on a real set-up their
-camera is calibrated first (a homography, `system_pc.perception.calibration`) on a separate drive through
-the same link. Perception is told the distance driven per frame (the System-PC has the speed
-from the vehicle's CAN state).
+camera is calibrated first (a homography, `system_pc.perception.calibration`) on a separate drive
+through the same link. Perception is told the distance driven per frame (the System-PC has the
+speed from the vehicle's CAN state).
 """
 
 from __future__ import annotations
@@ -32,13 +33,21 @@ def results() -> dict[str, dict[str, float]]:
     out = {}
     for preset in TARGETS:
         out[preset] = evaluate(
-            EvalSettings(preset=preset, runs_per_pair=2, run_frames=25, seed=11, calibrate=preset in ("camera-on-monitor", "harsh"))
+            EvalSettings(
+                preset=preset,
+                runs_per_pair=2,
+                run_frames=25,
+                seed=11,
+                calibrate=preset in ("camera-on-monitor", "harsh"),
+            )
         )
     return out
 
 
 @pytest.mark.parametrize("preset", list(TARGETS))
-def test_lateral_offset_and_usable_frames(results: dict[str, dict[str, float]], preset: str) -> None:
+def test_lateral_offset_and_usable_frames(
+    results: dict[str, dict[str, float]], preset: str
+) -> None:
     r = results[preset]
     p95_max, usable_min = TARGETS[preset]
     assert r["frames"] >= 400
@@ -46,14 +55,21 @@ def test_lateral_offset_and_usable_frames(results: dict[str, dict[str, float]], 
     assert r["lateral_p95_m"] <= p95_max, r
 
 
-@pytest.mark.parametrize(("preset", "heading_p95_max", "mark_p95_max", "detection_min"), [
-    ("clean", 0.03, 1.0, 0.90),
-    ("svideo", 0.04, 1.5, 0.90),
-    ("camera-on-monitor", 0.10, 3.0, 0.75),
-    ("harsh", 0.12, 5.0, 0.55),
-])
+@pytest.mark.parametrize(
+    ("preset", "heading_p95_max", "mark_p95_max", "detection_min"),
+    [
+        ("clean", 0.03, 1.0, 0.90),
+        ("svideo", 0.04, 1.5, 0.90),
+        ("camera-on-monitor", 0.10, 3.0, 0.75),
+        ("harsh", 0.12, 5.0, 0.55),
+    ],
+)
 def test_heading_mark_positions_and_detection_rate(
-    results: dict[str, dict[str, float]], preset: str, heading_p95_max: float, mark_p95_max: float, detection_min: float
+    results: dict[str, dict[str, float]],
+    preset: str,
+    heading_p95_max: float,
+    mark_p95_max: float,
+    detection_min: float,
 ) -> None:
     r = results[preset]
     assert r["heading_p95_rad"] <= heading_p95_max, r
@@ -63,7 +79,11 @@ def test_heading_mark_positions_and_detection_rate(
 
 def test_noise_degrades_in_order(results: dict[str, dict[str, float]]) -> None:
     """Harsher links cost accuracy (a sanity check that the noise reached perception)."""
-    assert results["clean"]["mark_p95_px"] < results["svideo"]["mark_p95_px"] < results["harsh"]["mark_p95_px"]
+    assert (
+        results["clean"]["mark_p95_px"]
+        < results["svideo"]["mark_p95_px"]
+        < results["harsh"]["mark_p95_px"]
+    )
     assert results["clean"]["detection_rate"] > results["harsh"]["detection_rate"]
 
 

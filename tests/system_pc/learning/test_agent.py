@@ -1,14 +1,13 @@
-"""The agent: hand-computed TD updates, eq. 7 frequencies, growth, kNN sharing, SARSA vs Q."""
+"""The agent: eq. 6-7 by hand, online updates by hand, growth, kNN sharing, SARSA vs Q."""
 
 from __future__ import annotations
 
 import copy
 import math
+from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
 
 from system_pc.errors import AgentConfigError, LearningError
 from system_pc.learning.agent import (
@@ -19,85 +18,15 @@ from system_pc.learning.agent import (
     TDerrTrace,
     epsilon_greedy,
     greedy,
-    q_learning_update,
-    q_max,
-    sarsa_update,
-    share_weights,
-    shared_values,
-    td_error,
 )
+from system_pc.learning.update_rules import q_max
 
 
 def rng(seed: int = 0) -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
-# ---------------------------------------------------------------- pure functions, by hand
-
-
-def test_td_error_eq3_by_hand() -> None:
-    # 1 + 0.9 * 2 - 0.5 = 2.3
-    assert td_error(1.0, 2.0, 0.5, 0.9) == pytest.approx(2.3, abs=1e-15)
-    assert td_error(-1.0, 4.0, 1.0, 0.0) == pytest.approx(-2.0, abs=1e-15)
-
-
-def test_sarsa_update_by_hand() -> None:
-    q = np.zeros((2, 3))
-    counts = np.zeros((2, 3), np.int64)
-    q[0, 1] = 0.5
-    q[1, 2] = 2.0
-    err = sarsa_update(q, counts, 0, 1, 1.0, 1, 2, alpha=0.1, gamma=0.9)
-    assert err == pytest.approx(2.3)  # 1 + 0.9*2 - 0.5
-    assert q[0, 1] == pytest.approx(0.73)  # 0.5 + 0.1*2.3
-    assert counts[0, 1] == 1 and counts.sum() == 1
-    # nothing else moved
-    assert q[1, 2] == 2.0 and np.count_nonzero(q) == 2
-    # terminal: no bootstrap, s_next / a_next ignored
-    err = sarsa_update(q, counts, 0, 1, 1.0, None, None, alpha=0.5, gamma=0.9, terminal=True)
-    assert err == pytest.approx(1.0 - 0.73)
-    assert q[0, 1] == pytest.approx(0.73 + 0.5 * 0.27)
-    assert counts[0, 1] == 2
-
-
-def test_sarsa_bootstraps_on_chosen_action_q_learning_on_max() -> None:
-    base = np.zeros((2, 3))
-    base[0, 0] = 0.5
-    base[1] = [3.0, 2.0, 1.0]
-    q1, q2 = base.copy(), base.copy()
-    c1, c2 = np.zeros((2, 3), np.int64), np.zeros((2, 3), np.int64)
-    e_sarsa = sarsa_update(q1, c1, 0, 0, 1.0, 1, 2, alpha=0.1, gamma=0.9)
-    e_q = q_learning_update(q2, c2, 0, 0, 1.0, 1, alpha=0.1, gamma=0.9)
-    assert e_sarsa == pytest.approx(1.0 + 0.9 * 1.0 - 0.5)  # a' = 2 has value 1
-    assert e_q == pytest.approx(1.0 + 0.9 * 3.0 - 0.5)  # max_a Q(1, a) = 3
-    assert q1[0, 0] == pytest.approx(0.5 + 0.1 * 1.4)
-    assert q2[0, 0] == pytest.approx(0.5 + 0.1 * 3.2)
-    assert c1[0, 0] == c2[0, 0] == 1
-
-
-def test_updates_need_next_state_unless_terminal() -> None:
-    q, c = np.zeros((1, 2)), np.zeros((1, 2), np.int64)
-    with pytest.raises(LearningError):
-        sarsa_update(q, c, 0, 0, 1.0, None, None, 0.1, 0.9)
-    with pytest.raises(LearningError):
-        q_learning_update(q, c, 0, 0, 1.0, None, 0.1, 0.9)
-
-
-@given(
-    q_sa=st.floats(-100, 100),
-    q_next=st.floats(-100, 100),
-    r=st.floats(-100, 100),
-    alpha=st.floats(0.01, 1.0),
-    gamma=st.floats(0.0, 1.0),
-)
-def test_update_moves_toward_target_by_alpha(
-    q_sa: float, q_next: float, r: float, alpha: float, gamma: float
-) -> None:
-    q = np.array([[q_sa, 0.0], [q_next, 0.0]])
-    c = np.zeros((2, 2), np.int64)
-    target = r + gamma * q_next
-    sarsa_update(q, c, 0, 0, r, 1, 0, alpha, gamma)
-    # eq. 4: the new value is the alpha-mix of old value and TD target
-    assert q[0, 0] == pytest.approx((1 - alpha) * q_sa + alpha * target, abs=1e-9)
+# ---------------------------------------------------------------- policy, by hand
 
 
 def test_greedy_and_q_max() -> None:
@@ -196,7 +125,7 @@ def test_config_validation_names_the_field() -> None:
     with pytest.raises(AgentConfigError, match="unknown field.*alpah"):
         AgentConfig.from_mapping({"alpah": 0.1})
     with pytest.raises(AgentConfigError, match="table"):
-        AgentConfig.from_mapping([("alpha", 0.1)])  # type: ignore[arg-type]
+        AgentConfig.from_mapping([("alpha", 0.1)])
 
 
 def test_config_mapping_round_trip() -> None:
@@ -372,19 +301,6 @@ def test_snapshot_resume_continues_exactly() -> None:
 # ---------------------------------------------------------------- kNN sharing
 
 
-def test_share_weights_by_hand() -> None:
-    w = share_weights(np.array([0.0, 1.0]), 1.0)
-    e = math.exp(-1.0)
-    assert w == pytest.approx([1 / (1 + e), e / (1 + e)])
-    w = share_weights(np.array([0.0, 0.0, 0.0]), 0.3)
-    assert w == pytest.approx([1 / 3] * 3)
-    # far away neighbours: no underflow to 0/0
-    w = share_weights(np.array([1e3, 1e3 + 1.0]), 0.1)
-    assert np.isfinite(w).all() and w.sum() == pytest.approx(1.0) and w[0] > 0.99
-    q = np.array([[1.0, 2.0], [3.0, 6.0]])
-    assert shared_values(q, np.array([0, 1]), np.array([0.75, 0.25])) == pytest.approx([1.5, 3.0])
-
-
 def test_k1_is_plain_tabular_even_with_neighbours() -> None:
     cfg = AgentConfig(alpha=0.3, epsilon=0.3, k_share=1)
     a, b = Agent(cfg, rng(2)), Agent(cfg, rng(2))
@@ -470,9 +386,11 @@ def test_neighbours_of_numpy_types_share_like_python_ones() -> None:
         reward = None if step == 0 else float(np.sin(step))
         nb = [(step % 4, 0.0), ((step + 1) % 4, 0.3), ((step + 2) % 4, 0.7)]
         a1 = plain.act(step % 4, reward, neighbours=nb)
-        a2 = numpy_typed.act(step % 4, reward, neighbours=[(np.int64(s), np.float32(d)) for s, d in nb])
+        typed: list[Any] = [(np.int64(s), np.float32(d)) for s, d in nb]
+        a2 = numpy_typed.act(step % 4, reward, neighbours=typed)
         assert a1 == a2
     assert np.allclose(plain.table.q, numpy_typed.table.q)
-    for nb in ([(1, float("inf"))], [(True, 0.1)], [(1, 0.1, 2)]):
+    bad_inputs: list[list[Any]] = [[(1, float("inf"))], [(True, 0.1)], [(1, 0.1, 2)]]
+    for bad in bad_inputs:
         with pytest.raises(LearningError):
-            plain.act(1, 0.0, neighbours=nb)  # type: ignore[list-item]
+            plain.act(1, 0.0, neighbours=bad)

@@ -20,19 +20,12 @@ import pytest
 
 from system_pc.errors import KnowledgeError
 from system_pc.learning.agent import Agent, AgentConfig
-from system_pc.learning.knowledge import (
-    APPLICATION_ID,
-    SCHEMA_VERSION,
-    Checkpointer,
-    KnowledgeSnapshot,
-    agent_snapshot,
-    load_for_transfer,
-    load_knowledge,
-    restore_agent,
-    save_knowledge,
-    transfer_knowledge,
-)
+from system_pc.learning.agent_knowledge import agent_snapshot, restore_agent
+from system_pc.learning.checkpoint import Checkpointer
+from system_pc.learning.knowledge import KnowledgeSnapshot, load_knowledge, save_knowledge
+from system_pc.learning.knowledge_store import APPLICATION_ID, SCHEMA_VERSION
 from system_pc.learning.smoothness import SmoothnessConfig, SmoothnessTracker
+from system_pc.learning.transfer import load_for_transfer, transfer_knowledge
 
 READY_TIMEOUT_S = 60.0
 
@@ -285,8 +278,9 @@ SAVE_LOOP = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from system_pc.learning import knowledge
-    from system_pc.learning.knowledge import Checkpointer, KnowledgeSnapshot
+    from system_pc.learning import knowledge_store
+    from system_pc.learning.checkpoint import Checkpointer
+    from system_pc.learning.knowledge import KnowledgeSnapshot
 
     path, start = sys.argv[1], int(sys.argv[2])
     n = 3000
@@ -302,13 +296,13 @@ SAVE_LOOP = textwrap.dedent(
             metadata={"i": i},
         )
 
-    original = knowledge._write_db
+    original = knowledge_store.write_database
 
-    def announced(tmp, s, created, updated):
-        print("writing", s.seed, flush=True)
-        original(tmp, s, created, updated)
+    def announced(tmp, stored):
+        print("writing", stored.seed, flush=True)
+        original(tmp, stored)
 
-    knowledge._write_db = announced
+    knowledge_store.write_database = announced
     cp = Checkpointer(path, snap, every_actions=1)
     while True:
         cp.step()
@@ -417,7 +411,8 @@ SIGNAL_CHILD = textwrap.dedent(
     import sys
     import numpy as np
     from system_pc.learning.agent import Agent, AgentConfig
-    from system_pc.learning.knowledge import Checkpointer, agent_snapshot
+    from system_pc.learning.agent_knowledge import agent_snapshot
+    from system_pc.learning.checkpoint import Checkpointer
 
     agent = Agent(AgentConfig(epsilon=0.5), np.random.default_rng(0))
     cp = Checkpointer(sys.argv[1], lambda: agent_snapshot(agent, seed=0), every_actions=10**9)
@@ -580,11 +575,15 @@ def test_a_learner_saved_before_its_first_updates_loads_again(tmp_path: Path, ac
     assert load_knowledge(path).counts.sum() == again.counts.sum()
 
 
-def test_files_written_with_empty_learning_curves_in_their_digest_still_load(tmp_path: Path) -> None:
+def test_files_written_with_empty_learning_curves_in_their_digest_still_load(
+    tmp_path: Path,
+) -> None:
     snap = make_snapshot()
     legacy = dataclasses.replace(snap)
     history = {k: v for k, v in snap.history.items() if k not in ("tderr", "smoothness")}
-    object.__setattr__(legacy, "history", {**history, "tderr": np.zeros((0, 2)), "smoothness": np.zeros((0, 2))})
+    object.__setattr__(
+        legacy, "history", {**history, "tderr": np.zeros((0, 2)), "smoothness": np.zeros((0, 2))}
+    )
     path = tmp_path / "legacy.db"
     save_knowledge(path, legacy)  # the digest covers two empty series that get no rows
     loaded = load_knowledge(path)

@@ -1,4 +1,4 @@
-"""Rewards from the image: lateral deviation (continuous, bounded, lost penalty) and the section timer."""
+"""Rewards from the image: lateral deviation (continuous, bounded, lost penalty), section timer."""
 
 from __future__ import annotations
 
@@ -44,7 +44,9 @@ def test_hand_computed_values() -> None:
 def test_bounded_and_continuous(d: float, e: float) -> None:
     r = lateral_reward_of(d, True)
     assert -1.0 <= r <= 1.0
-    assert abs(lateral_reward_of(d + e, True) - r) <= 4.0 / 3.0 * abs(e) + 1e-12  # Lipschitz 4/scale
+    assert (
+        abs(lateral_reward_of(d + e, True) - r) <= 4.0 / 3.0 * abs(e) + 1e-12
+    )  # Lipschitz 4/scale
     assert lateral_reward_of(d, False) < -1.0  # losing the road is worse than anything seen
 
 

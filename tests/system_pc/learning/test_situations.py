@@ -2,20 +2,26 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from system_pc.errors import ConfigError, KnowledgeError, LearningError, SituationCapacityError
-from system_pc.learning.situation_kernels import nearest_scan
+from system_pc.learning.situation_kernels import nearest_scan, nearest_scan_reference
 from system_pc.learning.situations import SituationConfig, SituationDatabase
 
 coords = st.floats(-50.0, 50.0, allow_nan=False, allow_infinity=False)
 
 
-def points(dim: int, min_size: int = 1, max_size: int = 300) -> st.SearchStrategy[list[list[float]]]:
-    return st.lists(st.lists(coords, min_size=dim, max_size=dim), min_size=min_size, max_size=max_size)
+def points(
+    dim: int, min_size: int = 1, max_size: int = 300
+) -> st.SearchStrategy[list[list[float]]]:
+    return st.lists(
+        st.lists(coords, min_size=dim, max_size=dim), min_size=min_size, max_size=max_size
+    )
 
 
 def filled(pts: list[list[float]], **cfg: object) -> SituationDatabase:
@@ -27,7 +33,9 @@ def filled(pts: list[list[float]], **cfg: object) -> SituationDatabase:
 
 @settings(max_examples=60, deadline=None)
 @given(data=st.data(), dim=st.integers(1, 6), rebuild_min=st.integers(1, 40))
-def test_query_finds_the_exact_nearest_and_sorts_distances(data: st.DataObject, dim: int, rebuild_min: int) -> None:
+def test_query_finds_the_exact_nearest_and_sorts_distances(
+    data: st.DataObject, dim: int, rebuild_min: int
+) -> None:
     pts = data.draw(points(dim))
     q = data.draw(st.lists(coords, min_size=dim, max_size=dim))
     k = data.draw(st.integers(1, 12))
@@ -101,7 +109,9 @@ def test_no_growth_in_evaluation() -> None:
 
 
 def test_tree_is_rebuilt_in_batches() -> None:
-    db = SituationDatabase(SituationConfig(dim=2, rebuild_min=10, rebuild_fraction=0.5, rebuild_max=1000))
+    db = SituationDatabase(
+        SituationConfig(dim=2, rebuild_min=10, rebuild_fraction=0.5, rebuild_max=1000)
+    )
     rng = np.random.default_rng(0)
     for p in rng.normal(size=(200, 2)):
         db.add(p)
@@ -194,7 +204,7 @@ def test_bad_input_and_config() -> None:
     with pytest.raises(LearningError, match="NaN"):
         db.match([1.0, float("nan")])
     with pytest.raises(LearningError, match="numeric"):
-        db.match(["a", "b"])  # type: ignore[list-item]
+        db.match(["a", "b"])
     with pytest.raises(ConfigError, match="at_capacity"):
         SituationConfig(dim=2, at_capacity="evict")
     with pytest.raises(ConfigError, match="dim"):
@@ -204,17 +214,35 @@ def test_bad_input_and_config() -> None:
     assert db.query([0.0, 0.0], 3)[0].size == 0  # empty database: no neighbours
 
 
+SCANS = pytest.mark.parametrize(
+    "scan", [nearest_scan, nearest_scan_reference], ids=["kernel", "reference"]
+)
+"""The compiled tail scan and its numpy reference answer to the same contract."""
+
+
+@SCANS
 @settings(max_examples=60, deadline=None)
 @given(data=st.data(), dim=st.integers(1, 5))
-def test_the_tail_scan_sorts_by_distance_then_id(data: st.DataObject, dim: int) -> None:
+def test_the_tail_scan_sorts_by_distance_then_id(
+    scan: Callable[..., int], data: st.DataObject, dim: int
+) -> None:
     # small integer coordinates: many equal distances, where the lower id must come first
-    pts = np.array(data.draw(st.lists(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim), min_size=1, max_size=40)), dtype=np.float64)
-    q = np.array(data.draw(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim)), dtype=np.float64)
+    pts = np.array(
+        data.draw(
+            st.lists(
+                st.lists(st.integers(-3, 3), min_size=dim, max_size=dim), min_size=1, max_size=40
+            )
+        ),
+        dtype=np.float64,
+    )
+    q = np.array(
+        data.draw(st.lists(st.integers(-3, 3), min_size=dim, max_size=dim)), dtype=np.float64
+    )
     start = data.draw(st.integers(0, len(pts) - 1))
     k = data.draw(st.integers(1, max(1, len(pts) - start - 1)))  # mostly fewer than the tail
     d, i = np.full(k, np.nan), np.full(k, -7, dtype=np.int64)
-    n = nearest_scan(pts, start, len(pts), q, k, d, i)
-    ids = np.arange(start, len(pts))
+    n = scan(pts[start:], q, d, i)
+    ids = np.arange(len(pts) - start)
     dist = np.sqrt(((pts[start:] - q) ** 2).sum(axis=1))
     order = np.lexsort((ids, dist))[:k]
     assert n == min(k, len(ids))
@@ -222,19 +250,32 @@ def test_the_tail_scan_sorts_by_distance_then_id(data: st.DataObject, dim: int) 
     np.testing.assert_array_equal(d[:n], dist[order])
 
 
-def test_equal_distances_at_the_kth_place_keep_the_lower_ids() -> None:
+@SCANS
+def test_equal_distances_at_the_kth_place_keep_the_lower_ids(scan: Callable[..., int]) -> None:
     # 20 situations on a circle around the query, all at distance 1: the first k ids win
     angles = np.linspace(0.0, 2.0 * np.pi, 20, endpoint=False)
     pts = np.column_stack([np.cos(angles), np.sin(angles)]).round(0)  # (+-1, 0) and (0, +-1) only
     for k in (1, 3, 7):
         d, i = np.empty(k), np.empty(k, dtype=np.int64)
-        assert nearest_scan(pts, 0, len(pts), np.zeros(2), k, d, i) == k
+        assert scan(pts, np.zeros(2), d, i) == k
         dist = np.hypot(pts[:, 0], pts[:, 1])
         np.testing.assert_array_equal(i, np.lexsort((np.arange(len(pts)), dist))[:k])
     pts = np.zeros((20, 3))  # every one at the same distance
     d, i = np.empty(3), np.empty(3, dtype=np.int64)
-    assert nearest_scan(pts, 4, 20, np.ones(3), 3, d, i) == 3
-    assert i.tolist() == [4, 5, 6]
+    assert scan(pts[4:], np.ones(3), d, i) == 3
+    assert i.tolist() == [0, 1, 2]
+
+
+@settings(max_examples=100, deadline=None)
+@given(data=st.data(), dim=st.integers(1, 6), k=st.integers(1, 8))
+def test_the_kernel_equals_its_reference_bit_for_bit(data: st.DataObject, dim: int, k: int) -> None:
+    pts = np.array(data.draw(points(dim, max_size=60)), dtype=np.float64)
+    q = np.array(data.draw(st.lists(coords, min_size=dim, max_size=dim)), dtype=np.float64)
+    outs = []
+    for scan in (nearest_scan, nearest_scan_reference):
+        d, i = np.full(k, np.nan), np.full(k, -7, dtype=np.int64)
+        outs.append((scan(pts, q, d, i), d.tobytes(), i.tobytes()))
+    assert outs[0] == outs[1]
 
 
 def test_a_strided_query_vector_is_accepted() -> None:
@@ -245,10 +286,11 @@ def test_a_strided_query_vector_is_accepted() -> None:
     assert db.match(grid[:, 0], 1, grow=False).state == 1
 
 
-def test_the_tail_scan_refuses_arguments_that_do_not_fit() -> None:
+@SCANS
+def test_the_tail_scan_refuses_arguments_that_do_not_fit(scan: Callable[..., int]) -> None:
     v, d, i = np.zeros((5, 3)), np.empty(4), np.empty(4, dtype=np.int64)
-    assert nearest_scan(v, 0, 5, np.zeros(2), 2, d, i) == -1  # query of another dimension
-    assert nearest_scan(v, 0, 6, np.zeros(3), 2, d, i) == -1  # past the stored rows
-    assert nearest_scan(v, 3, 2, np.zeros(3), 2, d, i) == -1
-    assert nearest_scan(v, 0, 5, np.zeros(3), 5, d, i) == -1  # outputs too short
-    assert nearest_scan(v, 0, 5, np.zeros(3), 0, d, i) == -1
+    assert scan(v, np.zeros(2), d, i) == -1  # query of another dimension
+    assert scan(v, np.zeros(3), d, i[:3]) == -1  # outputs of different lengths
+    assert scan(v, np.zeros(3), d[:0], i[:0]) == -1  # k = 0
+    assert scan(v[:0], np.zeros(3), d, i) == 0  # no rows: none found
+    assert scan(v, np.zeros(3), d, i) == 4

@@ -8,16 +8,32 @@ import pytest
 from system_pc.errors import PerceptionConfigError
 from system_pc.perception.acsd import LOST_COORDINATE, Acsd, AcsdConfig
 from system_pc.perception.lane_model import LaneFit
-from system_pc.perception.marks import MarkObservation
+from system_pc.perception.observation import MarkObservation
 
 
-def observation(d: float = 0.5, psi: float = -0.02, kappa: float = 0.01, found: bool = True) -> MarkObservation:
+def observation(
+    d: float = 0.5, psi: float = -0.02, kappa: float = 0.01, found: bool = True
+) -> MarkObservation:
     rows = np.array([180, 150, 120])
     cols = np.array([[np.nan, 40.0, 100.0], [160.0, np.nan, 158.0], [300.0, 260.0, 220.0]])
     valid = np.isfinite(cols)
     fit = LaneFit(d, psi, kappa, 0.01, int(valid.sum()), 3, (kappa,) * 5) if found else None
     pred = np.where(valid, cols, 80.0)
-    return MarkObservation(rows, cols, cols - 1, cols + 1, valid.astype(float), valid, pred, fit, found, True, False, 0.9, 8)
+    return MarkObservation(
+        rows,
+        cols,
+        cols - 1,
+        cols + 1,
+        valid.astype(float),
+        valid,
+        pred,
+        fit,
+        found,
+        True,
+        False,
+        0.9,
+        8,
+    )
 
 
 def test_positions_are_normalised_across_the_image() -> None:
@@ -42,7 +58,9 @@ def test_vector_layout() -> None:
 def test_lateral_situations_run_from_the_left_edge() -> None:
     """The paper's R1 (left edge) .. R11 (right edge): bin 0 = vehicle far left (d > 0)."""
     cfg = AcsdConfig(lateral_bins=11, lateral_range_m=3.0)
-    keys = [Acsd.from_observation(observation(d=d), 320).situation_key(cfg) for d in (2.9, 0.0, -2.9)]
+    keys = [
+        Acsd.from_observation(observation(d=d), 320).situation_key(cfg) for d in (2.9, 0.0, -2.9)
+    ]
     assert keys == [0, 5, 10]
     beyond = Acsd.from_observation(observation(d=-7.0), 320).situation_key(cfg)
     assert beyond == 10  # clamped into the outermost bin
@@ -59,7 +77,11 @@ def test_granularity_multiplies_situations() -> None:
     for d in np.linspace(-2.9, 2.9, 7):
         for psi in np.linspace(-0.25, 0.25, 5):
             for k in (-0.04, 0.0, 0.04):
-                keys.add(Acsd.from_observation(observation(d=d, psi=psi, kappa=k), 320).situation_key(cfg))
+                keys.add(
+                    Acsd.from_observation(observation(d=d, psi=psi, kappa=k), 320).situation_key(
+                        cfg
+                    )
+                )
     assert keys == set(range(7 * 5 * 3))
     # the key numbers the same bins the vector counts
     a = Acsd.from_observation(observation(d=1.0, psi=0.1, kappa=-0.02), 320)
@@ -94,8 +116,13 @@ def test_lost_road_is_one_distant_situation() -> None:
 
 @pytest.mark.parametrize(
     ("changes", "field"),
-    [({"lateral_bins": 0}, "lateral_bins"), ({"heading_range_rad": -1.0}, "heading_range_rad"),
-     ({"quantise": 1}, "quantise"), ({"position_rows": 40}, "position_rows"), ({"lateral_bins": 2.5}, "lateral_bins")],
+    [
+        ({"lateral_bins": 0}, "lateral_bins"),
+        ({"heading_range_rad": -1.0}, "heading_range_rad"),
+        ({"quantise": 1}, "quantise"),
+        ({"position_rows": 40}, "position_rows"),
+        ({"lateral_bins": 2.5}, "lateral_bins"),
+    ],
 )
 def test_bad_config_names_the_field(changes: dict[str, object], field: str) -> None:
     with pytest.raises(PerceptionConfigError, match=field):

@@ -11,19 +11,22 @@ from simulator_pc.road import builtin_track
 from system_pc.errors import PerceptionConfigError
 from system_pc.perception.calibration import CalibrationFrame, calibrate_homography
 from system_pc.perception.camera_model import CameraModel
-from system_pc.perception.marks import MarkDetector, scan_bands
+from system_pc.perception.marks import MarkDetector
+from system_pc.perception.scan import scan_bands
 
 ROAD = builtin_track("gentle")
-PROFILE_T = np.arange(5) * 6.0
+PROFILE_T = np.arange(5, dtype=np.float64) * 6.0
 
 # the true perspective of the picture: corners moved by up to 1.5 % of the image (a camera
 # filming a monitor slightly askew)
-SRC = np.float32([[0, 0], [320, 0], [320, 240], [0, 240]])
-DST = SRC + np.float32([[3.0, -2.0], [-4.0, 1.5], [2.5, 3.0], [-1.5, -2.5]])
+SRC = np.array([[0, 0], [320, 0], [320, 240], [0, 240]], dtype=np.float32)
+DST = SRC + np.array([[3.0, -2.0], [-4.0, 1.5], [2.5, 3.0], [-1.5, -2.5]], dtype=np.float32)
 H_TRUE = cv2.getPerspectiveTransform(SRC, DST)  # ideal -> observed
 
 
-def warped_frames(poses: list[tuple[float, float, float]]) -> list[tuple[np.ndarray, np.ndarray, float]]:
+def warped_frames(
+    poses: list[tuple[float, float, float]],
+) -> list[tuple[np.ndarray, np.ndarray, float]]:
     cam = Camera(CameraConfig(color="gray"))
     out = []
     for s, d, dpsi in poses:
@@ -33,14 +36,21 @@ def warped_frames(poses: list[tuple[float, float, float]]) -> list[tuple[np.ndar
         # OpenCV pixel centres are integers: shift continuous coordinates by half a pixel
         shift = np.array([[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]])
         h = np.linalg.inv(shift) @ H_TRUE @ shift
-        warped = cv2.warpPerspective(img, h, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        warped = cv2.warpPerspective(
+            img, h, (320, 240), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
         params = np.concatenate([[d, ROAD.heading_error(s, yaw)], ROAD.curvature_at(s + PROFILE_T)])
         out.append((warped, params, d))
     return out
 
 
 def test_a_known_perspective_is_recovered() -> None:
-    poses = [(s, d, p) for s in (10.0, 30.0, 50.0, 150.0) for d in (-1.0, 0.0, 1.0) for p in (-0.04, 0.04)]
+    poses = [
+        (s, d, p)
+        for s in (10.0, 30.0, 50.0, 150.0)
+        for d in (-1.0, 0.0, 1.0)
+        for p in (-0.04, 0.04)
+    ]
     frames = warped_frames(poses)
     base = CameraModel()
     cal_frames = []
@@ -56,10 +66,15 @@ def test_a_known_perspective_is_recovered() -> None:
     est = cal.camera
     u, v = np.meshgrid(np.linspace(20, 300, 8), np.linspace(100, 185, 6))
     uo, vo = est.observed_of_ideal(u.ravel(), v.ravel())
-    pts = cv2.perspectiveTransform(np.stack([u.ravel(), v.ravel()], axis=1)[None].astype(np.float64), H_TRUE)[0]
+    pts = cv2.perspectiveTransform(
+        np.stack([u.ravel(), v.ravel()], axis=1)[None].astype(np.float64), H_TRUE
+    )[0]
     assert np.max(np.hypot(uo - pts[:, 0], vo - pts[:, 1])) < 2.5
     # and the lateral offset of a new drive is measured better with the calibrated camera
-    weave = [(60.0 + 0.48 * k, 0.9 * np.sin(k / 12.0), np.arctan(0.9 / 12.0 / 0.48 * np.cos(k / 12.0))) for k in range(60)]
+    weave = [
+        (60.0 + 0.48 * k, 0.9 * np.sin(k / 12.0), np.arctan(0.9 / 12.0 / 0.48 * np.cos(k / 12.0)))
+        for k in range(60)
+    ]
     drive = warped_frames(weave)
     mean_err = {}
     for name, cam in (("before", base), ("after", est)):

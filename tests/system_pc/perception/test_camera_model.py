@@ -1,4 +1,5 @@
-"""The System-PC's camera model: its own geometry agrees with the simulator's camera, config errors."""
+"""The System-PC's camera model: its own geometry agrees with the simulator's camera, config
+errors."""
 
 from __future__ import annotations
 
@@ -103,7 +104,8 @@ def test_from_mapping_and_toml(tmp_path) -> None:  # type: ignore[no-untyped-def
 
 
 def test_straight_road_calibration_recovers_pitch_and_height() -> None:
-    """Frames of a straight road seen by a camera pitched 9 deg at 1.45 m; the model starts at 8 deg / 1.3 m."""
+    """Frames of a straight road seen by a camera pitched 9 deg at 1.45 m; the model starts at
+    8 deg / 1.3 m."""
     truth = CameraModel(pitch_deg=9.0, height_m=1.45)
     spacing = 2.925
     frames = []

@@ -1,4 +1,5 @@
-"""The road model behind the marks: curvature basis, mark equation, fit, column prediction, Hough."""
+"""The road model behind the marks: curvature basis, mark equation, fit, column prediction,
+Hough."""
 
 from __future__ import annotations
 
@@ -11,18 +12,9 @@ from hypothesis import strategies as st
 
 from system_pc.errors import PerceptionConfigError
 from system_pc.perception.camera_model import CameraModel
-from system_pc.perception.lane_model import (
-    CurvatureProfile,
-    HoughGrid,
-    LaneGeometry,
-    fit_gated,
-    fit_lane,
-    fit_single,
-    hough_hypotheses,
-    mark_distance,
-    predict_columns,
-    predict_rows,
-)
+from system_pc.perception.fit import fit_gated, fit_lane, fit_single, predict_columns, predict_rows
+from system_pc.perception.hypotheses import HoughGrid, hough_hypotheses
+from system_pc.perception.lane_model import CurvatureProfile, LaneGeometry, mark_distance
 
 PROFILE = CurvatureProfile()
 LANE = LaneGeometry()
@@ -66,7 +58,9 @@ def test_arc_is_exact() -> None:
     k0=st.floats(-0.04, 0.04),
     k1=st.floats(-0.04, 0.04),
 )
-def test_fit_recovers_the_parameters_from_predicted_columns(d: float, psi: float, k0: float, k1: float) -> None:
+def test_fit_recovers_the_parameters_from_predicted_columns(
+    d: float, psi: float, k0: float, k1: float
+) -> None:
     cam = CameraModel()
     v = np.arange(110, 200, 6) + 0.5
     g0, g1 = cam.row_line(v)
@@ -80,12 +74,30 @@ def test_fit_recovers_the_parameters_from_predicted_columns(d: float, psi: float
     y = g0[None, :, 1] + u * g1[None, :, 1]
     o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
     prior = PROFILE.prior(knots, 0.001, 0.036, 0.01)  # a good prior: the fit must stay at the truth
-    p, f, _ = fit_lane(np.where(ok, x, 0).ravel(), np.where(ok, y, 0).ravel(), o.ravel(), np.full(u.size, 0.02), np.zeros(PROFILE.n_params), prior, iterations=8, active=ok.ravel())
+    p, f, _ = fit_lane(
+        np.where(ok, x, 0).ravel(),
+        np.where(ok, y, 0).ravel(),
+        o.ravel(),
+        np.full(u.size, 0.02),
+        np.zeros(PROFILE.n_params),
+        prior,
+        iterations=8,
+        active=ok.ravel(),
+    )
     assert abs(p[0] - d) < 0.01 and abs(p[1] - psi) < 0.002
     np.testing.assert_allclose(f[ok.ravel()], 0.0, atol=1e-3)
     # the lean single-hypothesis version agrees
     basis = PROFILE.basis(x[ok])
-    p2, _ = fit_single(x[ok], y[ok], o[ok], np.full(int(ok.sum()), 0.02), basis, np.zeros(PROFILE.n_params), prior, iterations=8)
+    p2, _ = fit_single(
+        x[ok],
+        y[ok],
+        o[ok],
+        np.full(int(ok.sum()), 0.02),
+        basis,
+        np.zeros(PROFILE.n_params),
+        prior,
+        iterations=8,
+    )
     np.testing.assert_allclose(p2, p, atol=1e-6)
 
 
@@ -112,7 +124,16 @@ def test_fit_ignores_gross_outliers() -> None:
     y = g0[None, :, 1] + u * g1[None, :, 1]
     o = np.broadcast_to(LANE.offsets_m[:, None], u.shape)
     prior = PROFILE.prior(0.0, 0.05, 0.036, 0.01)
-    p, _, _ = fit_lane(np.where(ok, x, 0).ravel(), np.where(ok, y, 0).ravel(), o.ravel(), np.full(u.size, 0.02), np.zeros(7), prior, iterations=8, active=ok.ravel())
+    p, _, _ = fit_lane(
+        np.where(ok, x, 0).ravel(),
+        np.where(ok, y, 0).ravel(),
+        o.ravel(),
+        np.full(u.size, 0.02),
+        np.zeros(7),
+        prior,
+        iterations=8,
+        active=ok.ravel(),
+    )
     assert abs(p[0] - 0.3) < 0.02 and abs(p[1] - 0.02) < 0.005
 
 
@@ -162,7 +183,9 @@ def test_fit_lane_takes_read_only_broadcast_inputs_and_inactive_garbage() -> Non
     act[1, ::3] = False
     xs = np.broadcast_to(x, (2, 24)).copy()
     xs[1, ::3] = 1e6  # garbage where inactive
-    p, f, z = fit_lane(xs, y, np.zeros((2, 24)), sig, np.zeros((2, PROFILE.n_params)), prior, active=act)
+    p, f, z = fit_lane(
+        xs, y, np.zeros((2, 24)), sig, np.zeros((2, PROFILE.n_params)), prior, active=act
+    )
     assert p.shape == (2, PROFILE.n_params)
     np.testing.assert_allclose(p[:, 0], -0.3, atol=1e-6)  # both fits put the mark 0.3 m to the left
     np.testing.assert_allclose(p[0], p[1], atol=1e-6)
@@ -170,8 +193,16 @@ def test_fit_lane_takes_read_only_broadcast_inputs_and_inactive_garbage() -> Non
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.floats(-1.0, 1.0), st.floats(-0.1, 0.1), st.floats(-0.02, 0.02), st.floats(-0.02, 0.02), st.floats(-3.0, 3.0))
-def test_predicted_columns_lie_on_their_mark_with_a_yawed_camera(d: float, psi: float, k0: float, k1: float, yaw_deg: float) -> None:
+@given(
+    st.floats(-1.0, 1.0),
+    st.floats(-0.1, 0.1),
+    st.floats(-0.02, 0.02),
+    st.floats(-0.02, 0.02),
+    st.floats(-3.0, 3.0),
+)
+def test_predicted_columns_lie_on_their_mark_with_a_yawed_camera(
+    d: float, psi: float, k0: float, k1: float, yaw_deg: float
+) -> None:
     """On rows that are not lines of constant distance (a yawed camera's, with a homography
     term), the predicted column's ground point is on the mark: the mark equation is ~0 there."""
     rows = np.arange(110, 200, 9) + 0.5
@@ -202,15 +233,36 @@ def test_gated_fit_is_fit_gate_refit(seed: int, n_outliers: int) -> None:
     dist = 4.0 + 2.5 * row.astype(float)
     x = dist
     truth = np.array([0.3, 0.02, 0.004, 0.006, 0.008, 0.005, 0.0])
-    y = LANE.offsets_m[mark] - truth[0] - truth[1] * x + 0.5 * 0.005 * x**2 + rng.normal(0.0, 0.02, len(x))
+    y = (
+        LANE.offsets_m[mark]
+        - truth[0]
+        - truth[1] * x
+        + 0.5 * 0.005 * x**2
+        + rng.normal(0.0, 0.02, len(x))
+    )
     bad = rng.choice(len(x), size=min(n_outliers, len(x)), replace=False)
-    y[bad] += rng.choice([-1.0, 1.0], size=len(bad)) * rng.uniform(0.8, 1.6, size=len(bad))  # a neighbouring mark
+    y[bad] += rng.choice([-1.0, 1.0], size=len(bad)) * rng.uniform(
+        0.8, 1.6, size=len(bad)
+    )  # a neighbouring mark
     offs, sig = LANE.offsets_m[mark], np.full(len(x), 0.03)
     basis = PROFILE.basis(x)
     prior = PROFILE.prior(0.0, 0.005, 0.036, 0.01)
     gate = np.full(R, 0.35)
     inl = np.empty((M, R), dtype=bool)
-    p, f, flags, n_inl, n_rows, rms = fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, gate, mark, row, inl, min_points=6)
+    p, f, flags, n_inl, n_rows, rms = fit_gated(
+        x,
+        y,
+        offs,
+        sig,
+        basis,
+        np.zeros(PROFILE.n_params),
+        prior,
+        gate,
+        mark,
+        row,
+        inl,
+        min_points=6,
+    )
     p1, f1 = fit_single(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, iterations=2)
     want = np.abs(f1) <= gate[row]
     assert np.array_equal(flags, want) and n_inl == int(want.sum())
@@ -218,7 +270,9 @@ def test_gated_fit_is_fit_gate_refit(seed: int, n_outliers: int) -> None:
     if n_inl < 6:
         return
     if not want.all():
-        p1, f1 = fit_single(x[want], y[want], offs[want], sig[want], basis[want], p1, prior, iterations=1)
+        p1, f1 = fit_single(
+            x[want], y[want], offs[want], sig[want], basis[want], p1, prior, iterations=1
+        )
     else:
         f1 = f1[want]
     assert np.array_equal(p, p1)
@@ -241,11 +295,47 @@ def test_gated_fit_refuses_indices_outside_its_arrays() -> None:
     prior = PROFILE.prior(0.0, 0.005, 0.036, 0.01)
     mark, row = np.zeros(n, dtype=np.int64), np.arange(n, dtype=np.int64) % 12
     with pytest.raises(ValueError, match="outside"):
-        fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(4, 0.35), mark, row,
-                  np.empty((3, 4), dtype=bool), min_points=6)
+        fit_gated(
+            x,
+            y,
+            offs,
+            sig,
+            basis,
+            np.zeros(PROFILE.n_params),
+            prior,
+            np.full(4, 0.35),
+            mark,
+            row,
+            np.empty((3, 4), dtype=bool),
+            min_points=6,
+        )
     with pytest.raises(ValueError):
-        fit_gated(x, y[:-1], offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(12, 0.35), mark, row,
-                  np.empty((3, 12), dtype=bool), min_points=6)
-    *_, n_inl, n_rows, _ = fit_gated(x, y, offs, sig, basis, np.zeros(PROFILE.n_params), prior, np.full(12, 0.35),
-                                     mark, row, np.empty((3, 12), dtype=bool), min_points=6)
+        fit_gated(
+            x,
+            y[:-1],
+            offs,
+            sig,
+            basis,
+            np.zeros(PROFILE.n_params),
+            prior,
+            np.full(12, 0.35),
+            mark,
+            row,
+            np.empty((3, 12), dtype=bool),
+            min_points=6,
+        )
+    *_, n_inl, n_rows, _ = fit_gated(
+        x,
+        y,
+        offs,
+        sig,
+        basis,
+        np.zeros(PROFILE.n_params),
+        prior,
+        np.full(12, 0.35),
+        mark,
+        row,
+        np.empty((3, 12), dtype=bool),
+        min_points=6,
+    )
     assert n_inl == n and n_rows == 12

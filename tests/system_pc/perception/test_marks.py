@@ -1,4 +1,5 @@
-"""Road-mark extraction: edge operators, guided search, the statistical database and its persistence."""
+"""Road-mark extraction: edge operators, guided search, the statistical database and its
+persistence."""
 
 from __future__ import annotations
 
@@ -8,27 +9,26 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bridge.noise import AnalogLink, NoiseConfig
+from bridge.noise.config import NoiseConfig
+from bridge.noise.link import AnalogLink
 from simulator_pc.camera import Camera, CameraConfig
 from simulator_pc.road import builtin_track
 from system_pc.errors import KnowledgeError, PerceptionConfigError, PerceptionInputError
 from system_pc.perception.camera_model import CameraModel
+from system_pc.perception.candidates import find_candidates
 from system_pc.perception.lane_model import LaneGeometry
-from system_pc.perception.marks import (
-    MarkConfig,
-    MarkDetector,
-    MarkStatistics,
-    ScanGeometry,
-    find_candidates,
-    scan_bands,
-)
+from system_pc.perception.marks import MarkConfig, MarkDetector
+from system_pc.perception.scan import ScanGeometry, scan_bands
+from system_pc.perception.statistics import MarkStatistics
 
 CAM = CameraModel()
 CFG = MarkConfig()
 GEOM = ScanGeometry.build(CAM, CFG, LaneGeometry())
 
 
-def stripe_row(left: float, right: float, width: int = 320, dark: float = 85.0, bright: float = 235.0) -> np.ndarray:
+def stripe_row(
+    left: float, right: float, width: int = 320, dark: float = 85.0, bright: float = 235.0
+) -> np.ndarray:
     """A row with a bright stripe over the continuous interval [left, right), area-sampled."""
     x0 = np.arange(width)
     cover = np.clip(np.minimum(x0 + 1, right) - np.maximum(x0, left), 0.0, 1.0)
@@ -62,7 +62,9 @@ def test_brightness_and_contrast_drift_change_nothing() -> None:
     ref = find_candidates(b, GEOM, CFG)
     drifted = find_candidates((0.6 * b + 40.0).astype(np.float32), GEOM, CFG)
     np.testing.assert_array_equal(ref.present, drifted.present)
-    np.testing.assert_allclose(ref.centre_px[ref.present], drifted.centre_px[drifted.present], atol=1e-6)
+    np.testing.assert_allclose(
+        ref.centre_px[ref.present], drifted.centre_px[drifted.present], atol=1e-6
+    )
 
 
 def test_a_step_edge_is_not_a_mark() -> None:
@@ -84,7 +86,9 @@ def test_noise_alone_gives_few_candidates() -> None:
     assert find_candidates(b, GEOM, CFG).count <= 3
 
 
-def render(track: str, s: float, d: float, dpsi: float, color: str = "gray") -> tuple[np.ndarray, np.ndarray, float, float]:
+def render(
+    track: str, s: float, d: float, dpsi: float, color: str = "gray"
+) -> tuple[np.ndarray, np.ndarray, float, float]:
     road = builtin_track(track)
     cam = Camera(CameraConfig(color=color))
     x, y = road.to_world(s, d)
@@ -106,13 +110,17 @@ def _assert_marks_match_truth(obs: Any, gt: np.ndarray, det: MarkDetector) -> np
     return truth
 
 
-@pytest.mark.parametrize(("track", "s", "d", "dpsi"), [("gentle", 20.0, 0.0, 0.0), ("gentle", 150.0, 1.0, -0.05), ("twisty", 300.0, -0.8, 0.04)])
+@pytest.mark.parametrize(
+    ("track", "s", "d", "dpsi"),
+    [("gentle", 20.0, 0.0, 0.0), ("gentle", 150.0, 1.0, -0.05), ("twisty", 300.0, -0.8, 0.04)],
+)
 def test_full_search_on_a_rendered_frame(track: str, s: float, d: float, dpsi: float) -> None:
     img, gt, d_true, psi_true = render(track, s, d, dpsi)
     det = MarkDetector(CAM, MarkConfig(search="full"))
     obs = det.detect(scan_bands(img, det.geometry))
     assert obs.found and obs.full_search and not obs.guided
     truth = _assert_marks_match_truth(obs, gt, det)
+    assert obs.fit is not None
     # one frame from scratch: the road under the vehicle is not in view, so an S-bend's changing
     # curvature trades against heading and offset (tracking over frames does much better)
     assert abs(obs.fit.lateral_offset_m - d_true) < 0.2
@@ -130,8 +138,11 @@ def test_colour_and_gray_images_give_the_same_marks() -> None:
     assert abs(a.fit.lateral_offset_m - b.fit.lateral_offset_m) < 0.02
 
 
-def drive_frames(n: int, preset: str = "clean", track: str = "mixed") -> list[tuple[np.ndarray, float]]:
-    """n consecutive frames of a vehicle weaving about the centreline (0.48 m a frame), + true offsets.
+def drive_frames(
+    n: int, preset: str = "clean", track: str = "mixed"
+) -> list[tuple[np.ndarray, float]]:
+    """n consecutive frames of a vehicle weaving about the centreline (0.48 m a frame), and the
+    true offsets.
 
     The heading follows the weave (d' = dd/ds), so the motion is what a vehicle would drive.
     """
@@ -198,8 +209,12 @@ def test_reset_forces_a_full_search() -> None:
     assert obs.full_search and obs.found
 
 
-@pytest.mark.parametrize(("s", "d", "dpsi"), [(60.0, 0.9, -0.04), (140.0, -1.2, 0.05), (90.0, 0.0, 0.0)])
-def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float, d: float, dpsi: float) -> None:
+@pytest.mark.parametrize(
+    ("s", "d", "dpsi"), [(60.0, 0.9, -0.04), (140.0, -1.2, 0.05), (90.0, 0.0, 0.0)]
+)
+def test_an_episode_start_with_a_trained_database_needs_no_full_search(
+    s: float, d: float, dpsi: float
+) -> None:
     cfg = MarkConfig(seeded_search=True, seed_min_frames=40)
     det = MarkDetector(CAM, cfg)
     for img, _ in drive_frames(60):
@@ -211,6 +226,7 @@ def test_an_episode_start_with_a_trained_database_needs_no_full_search(s: float,
     assert obs.found and obs.guided and not obs.full_search, det.last_trigger
     assert det.last_trigger == "seeded:start"
     truth = _assert_marks_match_truth(obs, gt, det)
+    assert obs.fit is not None
     assert abs(obs.fit.lateral_offset_m - d_true) < 0.2
     assert abs(obs.fit.heading_error_rad - psi_true) < 0.06
     # no solid line where the truth has none (the guided search, seeded or not, may take the

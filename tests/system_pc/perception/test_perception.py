@@ -1,4 +1,5 @@
-"""The perception pipeline object: image or JPEG -> marks -> ACSD -> state, timings, bad input, persistence."""
+"""The perception pipeline object: image or JPEG -> marks -> ACSD -> state, timings, bad input,
+persistence."""
 
 from __future__ import annotations
 
@@ -77,7 +78,9 @@ def test_match_state_grows_the_situation_database() -> None:
     before = len(db)
     m = match_state(p.process(np.full((240, 320, 3), 93, np.uint8)).acsd, db, acfg)  # road lost
     assert m.created and len(db) == before + 1
-    assert match_state(p.process(np.full((240, 320, 3), 93, np.uint8)).acsd, db, acfg).state == m.state
+    assert (
+        match_state(p.process(np.full((240, 320, 3), 93, np.uint8)).acsd, db, acfg).state == m.state
+    )
 
 
 def test_statistics_persist_through_arrays() -> None:
@@ -96,7 +99,12 @@ def test_statistics_persist_through_arrays() -> None:
 
 def test_config_from_mapping_and_toml(tmp_path) -> None:  # type: ignore[no-untyped-def]
     cfg = PerceptionConfig.from_mapping(
-        {"camera": {"height_m": 1.3}, "marks": {"n_rows": 12}, "acsd": {"lateral_bins": 5}, "travel_per_frame_m": 0.48}
+        {
+            "camera": {"height_m": 1.3},
+            "marks": {"n_rows": 12},
+            "acsd": {"lateral_bins": 5},
+            "travel_per_frame_m": 0.48,
+        }
     )
     assert cfg.marks.n_rows == 12 and cfg.acsd.lateral_bins == 5 and cfg.travel_per_frame_m == 0.48
     with pytest.raises(PerceptionConfigError, match="unknown"):
@@ -104,7 +112,9 @@ def test_config_from_mapping_and_toml(tmp_path) -> None:  # type: ignore[no-unty
     with pytest.raises(PerceptionConfigError, match="travel_per_frame_m"):
         PerceptionConfig.from_mapping({"travel_per_frame_m": -1})
     path = tmp_path / "system.toml"
-    path.write_text("[perception.marks]\nsearch = 'tracking'\n[perception.camera]\npitch_deg = 8.5\n")
+    path.write_text(
+        "[perception.marks]\nsearch = 'tracking'\n[perception.camera]\npitch_deg = 8.5\n"
+    )
     cfg = PerceptionConfig.from_toml(path)
     assert cfg.marks.search == "tracking" and cfg.camera.pitch_deg == 8.5
     path.write_text("[perception.marks]\nsearch = 'nonsense'\n")
@@ -113,7 +123,9 @@ def test_config_from_mapping_and_toml(tmp_path) -> None:  # type: ignore[no-unty
 
 
 def test_640x480_camera() -> None:
-    sim = Simulation(builtin_track("gentle"), PRESETS["van"], CameraConfig(width_px=640, height_px=480))
+    sim = Simulation(
+        builtin_track("gentle"), PRESETS["van"], CameraConfig(width_px=640, height_px=480)
+    )
     p = Perception(PerceptionConfig().__class__(camera=PerceptionConfig().camera.scaled(640, 480)))
     for _ in range(5):
         res = p.process(sim.render())
