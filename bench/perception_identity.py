@@ -60,7 +60,7 @@ def render(n: int, seed: int) -> tuple[list[bytes], np.ndarray, float]:
     from bridge.noise.config import NoiseConfig
     from bridge.noise.link import AnalogLink
     from simulator_pc.baseline import PurePursuit
-    from simulator_pc.camera import CameraConfig
+    from simulator_pc.camera_config import CameraConfig
     from simulator_pc.road import builtin_track
     from simulator_pc.simulation import Simulation
     from simulator_pc.vehicle import PRESETS

@@ -25,7 +25,7 @@ import cv2
 
 from common.jit import NO_JIT
 from simulator_pc.baseline import PurePursuit
-from simulator_pc.camera import CameraConfig
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import builtin_track
 from simulator_pc.simulation import Simulation
 from simulator_pc.vehicle import vehicle_preset

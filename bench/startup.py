@@ -35,14 +35,14 @@ PROCESSES: dict[str, list[tuple[str, ...]]] = {
     "system-pc": [
         ("system_pc.process",),
         ("system_pc.learner",),
-        ("bridge.sources",),
+        ("bridge.sources.open", "bridge.sources"),
         ("bridge.steering_link",),
         ("bridge.runlog.log", "bridge.runlog"),
     ],
     "simulator-pc": [
         ("simulator_pc.process",),
         ("simulator_pc.simulation",),
-        ("bridge.noise",),
+        ("bridge.noise.link", "bridge.noise"),
         ("bridge.video",),
         ("bridge.steering_link",),
         ("simulator_pc.eps",),

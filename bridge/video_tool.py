@@ -31,7 +31,7 @@ from bridge.frame import FrameFlags, FrameHeader, encode_header, encode_jpeg
 from bridge.noise.config import PRESETS, NoiseConfig
 from bridge.noise.link import AnalogLink
 from bridge.recording import Recorder
-from bridge.sources import open_frame_source
+from bridge.sources.open import open_frame_source
 from bridge.video import VideoPublisher, parse_priority
 from bridge.zenoh_config import ZenohConfig, open_session
 

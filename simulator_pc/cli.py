@@ -18,7 +18,7 @@ import numpy as np
 
 from bridge.errors import BridgeError
 from simulator_pc.baseline import PurePursuit
-from simulator_pc.camera import CameraConfig
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.errors import SimulatorError
 from simulator_pc.road import BUILTIN_TRACKS, resolve_track
 from simulator_pc.simulation import Simulation

@@ -20,7 +20,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from simulator_pc.camera import CameraConfig
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import Road, resolve_track
 from simulator_pc.simulation import SimConfig, Simulation, Telemetry
 from simulator_pc.vehicle import N_COMMANDS, VehicleParams, vehicle_preset

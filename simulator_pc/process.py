@@ -170,7 +170,7 @@ class SimulatorPc:
     ) -> None:
         from bridge.noise.config import NoiseConfig
         from bridge.noise.link import AnalogLink
-        from simulator_pc.camera import CameraConfig
+        from simulator_pc.camera_config import CameraConfig
         from simulator_pc.eps import Eps
 
         self.config = config

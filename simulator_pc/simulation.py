@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from common.config import Config, setting
-from simulator_pc.camera import Camera, CameraConfig, MarkTruth
+from simulator_pc.camera import Camera, MarkTruth
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.errors import ConfigError
 from simulator_pc.road import Road
 from simulator_pc.vehicle import Vehicle, VehicleParams

@@ -191,7 +191,7 @@ class SystemPc:
     def run(self) -> dict[str, Any]:
         from bridge.can_bus import opened_bus
         from bridge.can_codec import NodeState
-        from bridge.sources import open_frame_source
+        from bridge.sources.open import open_frame_source
         from bridge.steering_link import SteeringSender, VehicleStateReceiver
         from bridge.zenoh_config import ZenohConfig
 

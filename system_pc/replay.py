@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from bridge.sources import RecordingFrameSource
+from bridge.sources.replay import RecordingFrameSource
 from system_pc.errors import KnowledgeError, PerceptionInputError
 from system_pc.learner import Learner
 from system_pc.learning.knowledge import load_knowledge, save_knowledge

@@ -42,7 +42,8 @@ from bridge.noise.config import NoiseConfig
 from bridge.noise.link import AnalogLink
 from common.config import Config, setting
 from simulator_pc.baseline import PurePursuit
-from simulator_pc.camera import CameraConfig, MarkTruth
+from simulator_pc.camera import MarkTruth
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import BUILTIN_TRACKS, Road, builtin_track
 from simulator_pc.simulation import Simulation, Telemetry
 from simulator_pc.vehicle import PRESETS

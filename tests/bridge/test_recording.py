@@ -24,7 +24,8 @@ from bridge.recording import (
     Recorder,
     is_recording,
 )
-from bridge.sources import RecordingFrameSource, open_frame_source
+from bridge.sources.open import open_frame_source
+from bridge.sources.replay import RecordingFrameSource
 from bridge.video_tool import road_pattern
 
 

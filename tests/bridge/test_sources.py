@@ -13,16 +13,11 @@ from bridge.errors import FrameSourceError, LinkConfigError
 from bridge.frame import Frame, FrameFlags
 from bridge.recording import Recorder
 from bridge.seqcode import SeqCode
-from bridge.sources import (
-    FileFrameSource,
-    FrameSource,
-    RecordingFrameSource,
-    RecordingTap,
-    V4l2FrameSource,
-    ZenohFrameSource,
-    open_frame_source,
-    probe_v4l2_device,
-)
+from bridge.sources.base import FrameSource
+from bridge.sources.capture import FileFrameSource, V4l2FrameSource, probe_v4l2_device
+from bridge.sources.open import open_frame_source
+from bridge.sources.replay import RecordingFrameSource, RecordingTap
+from bridge.sources.zenoh import ZenohFrameSource
 from bridge.video import VideoPublisher
 from bridge.video_tool import road_pattern
 from bridge.zenoh_config import ZenohConfig, free_tcp_port, open_session

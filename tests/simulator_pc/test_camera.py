@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from common.jit import NO_JIT
-from simulator_pc.camera import Camera, CameraConfig
+from simulator_pc.camera import Camera
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.camera_kernels import (
     FrontVertices,
     FrontView,

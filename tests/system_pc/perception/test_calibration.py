@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from simulator_pc.camera import Camera, CameraConfig
+from simulator_pc.camera import Camera
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import builtin_track
 from system_pc.errors import PerceptionConfigError
 from system_pc.perception.calibration import CalibrationFrame, calibrate_homography

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from simulator_pc.camera import Camera, CameraConfig
+from simulator_pc.camera import Camera
+from simulator_pc.camera_config import CameraConfig
 from system_pc.errors import PerceptionConfigError
 from system_pc.perception.camera_model import CameraModel, calibrate_straight_road, fit_image_line
 

@@ -11,7 +11,8 @@ import pytest
 
 from bridge.noise.config import NoiseConfig
 from bridge.noise.link import AnalogLink
-from simulator_pc.camera import Camera, CameraConfig
+from simulator_pc.camera import Camera
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import builtin_track
 from system_pc.errors import KnowledgeError, PerceptionConfigError, PerceptionInputError
 from system_pc.perception.camera_model import CameraModel

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from bridge.frame import decode_frame, encode_frame
-from simulator_pc.camera import CameraConfig
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import builtin_track
 from simulator_pc.simulation import Simulation
 from simulator_pc.vehicle import PRESETS

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bridge.noise.link import AnalogLink
-from simulator_pc.camera import CameraConfig
+from simulator_pc.camera_config import CameraConfig
 from simulator_pc.road import resolve_track
 from simulator_pc.simulation import SimConfig, Simulation
 from simulator_pc.vehicle import vehicle_preset
