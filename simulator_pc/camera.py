@@ -20,9 +20,8 @@ and in front of the camera, so the start edges are out of view (`Camera._scene_i
 other pose (off the road, looking back, a camera that sees the ground below its near plane) takes
 the general path that clips against a near plane, exactly in 3-D so straight edges stay straight
 (`Camera._scene_clipped`). The usual path's vertex geometry (stations to fixed-point polygon
-vertices) is one compiled pass (`simulator_pc.camera_kernels.front_polygons`). A 320x240 frame
-takes about 0.10 ms gray, 0.12 ms BGR (bench/simulator.py; 0.16 / 0.20 ms with that geometry in
-numpy).
+vertices) is one compiled pass (`simulator_pc.camera_kernels.front_polygons`), about half of a
+frame's render time in numpy (bench/simulator.py; docs/decisions.md).
 
 The ground-truth projection intersects the same projected mark edges with the centre line of
 every image row; perception is tested against it.
