@@ -13,7 +13,7 @@ COPY bridge bridge
 COPY system_pc system_pc
 RUN pip install --no-cache-dir . && mkdir -p xdg/rerun \
     && printf '{"analytics_enabled": false, "analytics_id": "rlsteer-analytics-disabled", "metadata": {}}\n' > xdg/rerun/analytics.json \
-    && cd / && python -c "import system_pc.perception.kernels, system_pc.learning.situation_kernels, bridge.noise.line_pass, simulator_pc.camera_kernels"
+    && cd / && python -c "import system_pc.perception.candidates_kernels, system_pc.perception.fit_kernels, system_pc.perception.hypotheses_kernels, system_pc.perception.lane_model_kernels, system_pc.perception.statistics_kernels, system_pc.perception.track_kernels, system_pc.learning.situation_kernels, bridge.noise.line_pass, simulator_pc.camera_kernels"
 # the last step compiles the numba kernels (perception's, the situation database's, the analog link's, the camera's) into the installed
 # package's cache once, so a container's processes start without compiling them
 VOLUME ["/data"]

@@ -109,3 +109,24 @@ def test_compose_shares_volumes_for_knowledge_and_recordings() -> None:
     assert all(sock[s]["network_mode"] == "host" for s in PARSERS)
     v4l2 = _config("docker-compose.yml", "docker-compose.v4l2.yml")["services"]
     assert any("/dev/video0" in d for d in v4l2["system-pc"]["devices"])
+
+
+def test_the_image_compiles_every_kernel_module_at_build_time() -> None:
+    # the Dockerfile's warm-up step imports the kernel modules so that a container starts without
+    # compiling: it must name every module that holds a kernel, and only modules that exist
+    import importlib.util
+    import re
+
+    text = (ROOT / "Dockerfile").read_text(encoding="utf-8")
+    match = re.search(r'python -c "import ([^"]+)"', text)
+    assert match is not None, "the Dockerfile has no warm-up import step"
+    named = {m.strip() for m in match.group(1).split(",")}
+    for module in sorted(named):
+        assert importlib.util.find_spec(module) is not None, f"Dockerfile imports {module}"
+    with_kernels = {
+        ".".join(p.relative_to(ROOT).with_suffix("").parts)
+        for package in ("common", "bridge", "simulator_pc", "system_pc")
+        for p in (ROOT / package).rglob("*.py")
+        if "@kernel(" in p.read_text(encoding="utf-8") and p.name != "jit.py"
+    }
+    assert with_kernels <= named, f"not compiled at build time: {sorted(with_kernels - named)}"
