@@ -43,10 +43,14 @@ class DriveResult:
     @property
     def passed(self) -> bool:
         """All steps driven on the road with mean |d| <= `TARGET_MEAN_ABS_OFFSET_M`."""
+        return self.passes(TARGET_MEAN_ABS_OFFSET_M)
+
+    def passes(self, max_mean_abs_offset_m: float) -> bool:
+        """All steps driven on the road with mean |d| <= ``max_mean_abs_offset_m`` [m]."""
         return (
             not self.left_road
             and self.steps_driven >= self.steps_requested
-            and self.mean_abs_offset_m <= TARGET_MEAN_ABS_OFFSET_M
+            and self.mean_abs_offset_m <= max_mean_abs_offset_m
         )
 
     def to_json(self) -> dict[str, Any]:

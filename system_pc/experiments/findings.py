@@ -403,8 +403,13 @@ def target_finding(
     max_mean_abs_offset_m: float = TARGET_MEAN_ABS_OFFSET_M,
 ) -> Finding:
     """Issue 6's learning target: after <= ``max_actions`` actions the greedy policy drives the
-    full evaluation on every track without leaving the road, mean |d| <= 0.3 m."""
-    ok = actions <= max_actions and bool(drives) and all(d.passed for d in drives)
+    full evaluation on every track without leaving the road, mean |d| <=
+    ``max_mean_abs_offset_m`` (0.3 m by default)."""
+    ok = (
+        actions <= max_actions
+        and bool(drives)
+        and all(d.passes(max_mean_abs_offset_m) for d in drives)
+    )
     return Finding(
         key="learning_target",
         claim=f"after <= {max_actions} actions the greedy policy drives on its training track "

@@ -165,3 +165,14 @@ def test_target_finding_by_hand() -> None:
     assert not target_finding("lateral", 100, too_far, base, max_actions=20_000).reproduced
     left = [ok[0], _drive("learned", 40, 0.1, left=True)]
     assert not target_finding("lateral", 100, left, base, max_actions=20_000).reproduced
+
+
+def test_target_finding_applies_the_bound_it_states() -> None:
+    drives = [_drive("learned", 100, 0.2), _drive("learned", 100, 0.25)]
+    base = [_drive("baseline", 100, 0.05)]
+    assert target_finding("lateral", 100, drives, base, max_actions=20_000).reproduced
+    strict = target_finding(
+        "lateral", 100, drives, base, max_actions=20_000, max_mean_abs_offset_m=0.15
+    )
+    assert not strict.reproduced
+    assert "0.15 m" in strict.claim
