@@ -122,6 +122,10 @@ CREATE TABLE history (  -- learning curves: tderr, smoothness, ...
 """
 _TABLES = ("arrays", "history", "meta", "qvalues", "situations")
 ARRAY_KINDS = "biufc"
+MAX_JSON_BYTES = 1 << 20
+"""Largest JSON text a knowledge base's meta table or array shape may hold [bytes]."""
+MAX_JSON_DEPTH = 32
+"""Deepest nesting of objects and arrays in that JSON (what rlsteer writes stays below 8)."""
 """Numpy dtype kinds a named array may have: bool, signed, unsigned, float, complex."""
 
 Fingerprint = tuple[int, int, int, int]
@@ -158,6 +162,30 @@ class StoredKnowledge:
     content_sha256: str
     created_utc: str | None
     updated_utc: str | None
+
+
+def bounded_json(text: Any, what: str, *, kind: type = object) -> Any:
+    """``text`` parsed as JSON, within `MAX_JSON_BYTES` and `MAX_JSON_DEPTH`, of type ``kind``;
+    ValueError naming ``what`` otherwise (a crafted base must not cost memory or the stack)."""
+    if not isinstance(text, str):
+        raise ValueError(f"{what} is not text")
+    if len(text) > MAX_JSON_BYTES:
+        raise ValueError(f"{what} is {len(text):,} characters, more than {MAX_JSON_BYTES:,}")
+    try:
+        value = json.loads(text)
+    except RecursionError:
+        raise ValueError(f"{what} is nested deeper than {MAX_JSON_DEPTH}") from None
+    stack: list[tuple[Any, int]] = [(value, 1)]
+    while stack:
+        item, depth = stack.pop()
+        if isinstance(item, dict | list):
+            if depth > MAX_JSON_DEPTH:
+                raise ValueError(f"{what} is nested deeper than {MAX_JSON_DEPTH}")
+            children = item.values() if isinstance(item, dict) else item
+            stack.extend((child, depth + 1) for child in children)
+    if not isinstance(value, kind):
+        raise ValueError(f"{what} is not a JSON {kind.__name__}")
+    return value
 
 
 def fail(path: Path, why: str) -> KnowledgeError:
@@ -233,11 +261,11 @@ def _read(con: sqlite3.Connection, path: Path) -> StoredKnowledge:
         n_actions = int(meta["n_actions"])
         dim = int(meta["situation_dim"])
         seed = int(meta["seed"])
-        config = json.loads(meta["config"])
-        metadata = json.loads(meta["metadata"])
+        config = bounded_json(meta["config"], "meta.config", kind=dict)
+        metadata = bounded_json(meta["metadata"], "meta.metadata", kind=dict)
         digest = meta["content_sha256"]
     except (KeyError, ValueError) as exc:
-        raise fail(path, f"damaged meta table ({exc!r})") from None
+        raise fail(path, f"damaged meta table: {exc}") from None
     if n_states < 0 or n_actions < 1 or dim < 0:
         raise fail(path, "damaged meta table (impossible sizes)")
 
@@ -281,7 +309,7 @@ def _read(con: sqlite3.Connection, path: Path) -> StoredKnowledge:
     for name, dtype, shape_s, data in con.execute("SELECT name, dtype, shape, data FROM arrays"):
         try:
             dt = np.dtype(dtype)
-            shape = tuple(int(x) for x in json.loads(shape_s))
+            shape = tuple(int(x) for x in bounded_json(shape_s, "shape", kind=list))
             if dt.kind not in ARRAY_KINDS:
                 raise ValueError(f"dtype {dt}")
             arrays[name] = np.frombuffer(data, dtype=dt).reshape(shape).copy()

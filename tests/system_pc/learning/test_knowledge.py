@@ -593,3 +593,34 @@ def test_files_written_with_empty_learning_curves_in_their_digest_still_load(
         con.execute("UPDATE qvalues SET q = q + 1 WHERE situation_id = 0 AND action = 0")
     with pytest.raises(KnowledgeError, match="checksum"):
         load_knowledge(path)
+
+
+@pytest.mark.parametrize(
+    ("key", "text", "why"),
+    [
+        ("config", "[" * 200_000 + "]" * 200_000, "meta.config is nested deeper than 32"),
+        ("config", '{"a": ' * 40 + "1" + "}" * 40, "meta.config is nested deeper than 32"),
+        ("metadata", '"' + "x" * (2 << 20) + '"', "meta.metadata is 2,097,154 characters"),
+        ("config", "[1, 2]", "meta.config is not a JSON dict"),
+    ],
+)
+def test_crafted_meta_json_is_a_knowledge_error(
+    tmp_path: Path, key: str, text: str, why: str
+) -> None:
+    path = tmp_path / "kb.db"
+    save_knowledge(path, make_snapshot())
+    with sqlite3.connect(path) as con:
+        con.execute("UPDATE meta SET value = ? WHERE key = ?", (text, key))
+    con.close()
+    with pytest.raises(KnowledgeError, match=why):
+        load_knowledge(path)
+
+
+def test_a_crafted_array_shape_is_a_knowledge_error(tmp_path: Path) -> None:
+    path = tmp_path / "kb.db"
+    save_knowledge(path, make_snapshot())
+    with sqlite3.connect(path) as con:
+        con.execute("UPDATE arrays SET shape = ?", ("[" * 100_000 + "]" * 100_000,))
+    con.close()
+    with pytest.raises(KnowledgeError, match="shape is nested deeper than 32"):
+        load_knowledge(path)
