@@ -57,6 +57,10 @@ assert HEADER_SIZE == 76
 MAX_SIDE_PX = 8192
 """Largest accepted width or height: anything bigger in a header is corruption."""
 
+MAX_PIXELS = 3840 * 2160
+"""Pixel budget of one decoded frame (4K UHD): a JPEG that declares more is refused before any
+decoding, so a crafted frame costs microseconds, not gigabytes."""
+
 DEFAULT_QUALITY = 85
 
 
@@ -296,16 +300,70 @@ def decode_frame(
         raise FrameError(f"payload is {len(payload)} bytes, header says {payload_len}")
     if zlib.crc32(payload) != payload_crc:
         raise FrameError("payload CRC mismatch")
+    width, height, components = jpeg_dimensions(payload)
+    if (width, height, components) != (hdr.width, hdr.height, hdr.channels):
+        raise FrameError(
+            f"JPEG declares {width}x{height}x{components}, header says"
+            f" {hdr.width}x{hdr.height}x{hdr.channels}"
+        )
     image = decode_jpeg(payload, 1 if gray else hdr.channels)
     if image.shape != (hdr.shape[:2] if gray else hdr.shape):
         raise FrameError(f"JPEG is {image.shape}, header says {hdr.shape}")
     return Frame(header=hdr, image=image, jpeg=payload, recv_time_ns=int(recv_time_ns))
 
 
-def decode_jpeg(payload: bytes, channels: int = 3) -> np.ndarray:
-    """Decode JPEG bytes to a uint8 image with ``channels`` (1 or 3); `FrameError` if not JPEG."""
+_SOF_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+"""Start-of-frame markers (baseline, progressive, lossless, arithmetic); C4/C8/CC are others."""
+_STANDALONE_MARKERS = frozenset(range(0xD0, 0xD8)) | {0x01}
+"""Markers without a length field (restart markers, TEM)."""
+
+
+def jpeg_dimensions(payload: bytes, max_pixels: int = MAX_PIXELS) -> tuple[int, int, int]:
+    """(width, height, components) that a JPEG's start-of-frame segment declares, read from the
+    markers without decoding; `FrameError` if there is none before the scan, if a segment runs
+    past the end, or if the picture would exceed ``max_pixels``."""
+    if len(payload) < 4 or payload[:2] != b"\xff\xd8":
+        raise FrameError("payload is not a JPEG (no SOI marker)")
+    pos = 2
+    end = len(payload)
+    while pos + 4 <= end:
+        if payload[pos] != 0xFF:
+            raise FrameError(f"JPEG: no marker at byte {pos}")
+        marker = payload[pos + 1]
+        if marker == 0xFF:  # fill byte
+            pos += 1
+            continue
+        if marker in _STANDALONE_MARKERS:
+            pos += 2
+            continue
+        length = (payload[pos + 2] << 8) | payload[pos + 3]
+        if length < 2 or pos + 2 + length > end:
+            raise FrameError(f"JPEG: segment 0x{marker:02X} at byte {pos} runs past the end")
+        if marker in _SOF_MARKERS:
+            if length < 8:
+                raise FrameError("JPEG: start-of-frame segment too short")
+            height = (payload[pos + 5] << 8) | payload[pos + 6]
+            width = (payload[pos + 7] << 8) | payload[pos + 8]
+            components = payload[pos + 9]
+            if width < 1 or height < 1 or components not in (1, 3):
+                raise FrameError(f"JPEG declares {width}x{height} with {components} components")
+            if width * height > max_pixels:
+                raise FrameError(
+                    f"JPEG declares {width}x{height}, more than the {max_pixels:,}-pixel budget"
+                )
+            return width, height, components
+        if marker == 0xDA:  # start of scan before any frame header
+            break
+        pos += 2 + length
+    raise FrameError("JPEG has no start-of-frame segment")
+
+
+def decode_jpeg(payload: bytes, channels: int = 3, max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """Decode JPEG bytes to a uint8 image with ``channels`` (1 or 3); `FrameError` if not a JPEG
+    or if it declares more than ``max_pixels`` (checked before decoding)."""
     if len(payload) < 4 or payload[:2] != b"\xff\xd8" or payload[-2:] != b"\xff\xd9":
         raise FrameError("payload is not a complete JPEG (SOI/EOI markers missing)")
+    jpeg_dimensions(payload, max_pixels)
     flag = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
     try:
         image = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), flag)
@@ -319,6 +377,7 @@ def decode_jpeg(payload: bytes, channels: int = 3) -> np.ndarray:
 __all__ = [
     "DEFAULT_QUALITY",
     "HEADER_SIZE",
+    "MAX_PIXELS",
     "MAGIC",
     "VERSION",
     "Frame",
@@ -327,6 +386,7 @@ __all__ = [
     "decode_frame",
     "decode_header",
     "decode_jpeg",
+    "jpeg_dimensions",
     "encode_frame",
     "encode_header",
     "encode_jpeg",

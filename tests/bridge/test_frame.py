@@ -21,6 +21,8 @@ from bridge.frame import (
     decode_header,
     encode_frame,
     encode_header,
+    encode_jpeg,
+    jpeg_dimensions,
     peek_seq,
 )
 from bridge.noise.record import Effect, FieldMode, NoiseRecord
@@ -294,3 +296,54 @@ def test_fuzz_noise_record(raw: bytes) -> None:
     except FrameError:
         return
     assert record.pack() == raw  # whatever is accepted round-trips bit for bit
+
+
+def _sof_at(jpeg: bytes) -> int:
+    """Byte offset of the first start-of-frame marker (FF C0 / FF C2) of an OpenCV JPEG."""
+    for marker in (b"\xff\xc0", b"\xff\xc2"):
+        at = jpeg.find(marker)
+        if at >= 0:
+            return at
+    raise AssertionError("no SOF marker")
+
+
+def _declaring(jpeg: bytes, width: int, height: int) -> bytes:
+    """The same JPEG with its start-of-frame segment declaring another size."""
+    at = _sof_at(jpeg)
+    forged = bytearray(jpeg)
+    forged[at + 5 : at + 9] = struct.pack(">HH", height, width)
+    return bytes(forged)
+
+
+def test_jpeg_dimensions_reads_the_start_of_frame_without_decoding() -> None:
+    bgr = encode_jpeg(np.full((240, 320, 3), 90, np.uint8))
+    gray = encode_jpeg(np.full((48, 64), 90, np.uint8))
+    assert jpeg_dimensions(bgr) == (320, 240, 3)
+    assert jpeg_dimensions(gray) == (64, 48, 1)
+    with pytest.raises(FrameError, match="no SOI"):
+        jpeg_dimensions(b"GIF89a......")
+    with pytest.raises(FrameError, match="runs past the end"):
+        jpeg_dimensions(bgr[: _sof_at(bgr) + 6])
+    with pytest.raises(FrameError, match="more than the 100-pixel budget"):
+        jpeg_dimensions(gray, max_pixels=100)
+
+
+def test_a_jpeg_declaring_a_huge_picture_is_refused_before_decoding(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    jpeg = encode_jpeg(np.full((240, 320, 3), 90, np.uint8))
+
+    def no_decode(*_: object) -> None:
+        raise AssertionError("the frame was decoded")
+
+    monkeypatch.setattr(cv2, "imdecode", no_decode)
+    # consistent with a header at the header's largest size: over the pixel budget
+    huge = _declaring(jpeg, 8192, 8192)
+    with pytest.raises(FrameError, match="more than the 8,294,400-pixel budget"):
+        decode_frame(huge, _with_header(huge, width=8192, height=8192))
+    # a size the header does not say
+    other = _declaring(jpeg, 640, 480)
+    with pytest.raises(FrameError, match="JPEG declares 640x480x3, header says 320x240x3"):
+        decode_frame(other, _with_header(other))
+    with pytest.raises(FrameError, match="JPEG declares 320x240x3, header says 320x240x1"):
+        decode_frame(jpeg, _with_header(jpeg, channels=1))
