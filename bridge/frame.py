@@ -300,13 +300,14 @@ def decode_frame(
         raise FrameError(f"payload is {len(payload)} bytes, header says {payload_len}")
     if zlib.crc32(payload) != payload_crc:
         raise FrameError("payload CRC mismatch")
+    _check_jpeg_ends(payload)
     width, height, components = jpeg_dimensions(payload)
     if (width, height, components) != (hdr.width, hdr.height, hdr.channels):
         raise FrameError(
             f"JPEG declares {width}x{height}x{components}, header says"
             f" {hdr.width}x{hdr.height}x{hdr.channels}"
         )
-    image = decode_jpeg(payload, 1 if gray else hdr.channels)
+    image = _imdecode(payload, 1 if gray else hdr.channels)
     if image.shape != (hdr.shape[:2] if gray else hdr.shape):
         raise FrameError(f"JPEG is {image.shape}, header says {hdr.shape}")
     return Frame(header=hdr, image=image, jpeg=payload, recv_time_ns=int(recv_time_ns))
@@ -361,9 +362,18 @@ def jpeg_dimensions(payload: bytes, max_pixels: int = MAX_PIXELS) -> tuple[int, 
 def decode_jpeg(payload: bytes, channels: int = 3, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     """Decode JPEG bytes to a uint8 image with ``channels`` (1 or 3); `FrameError` if not a JPEG
     or if it declares more than ``max_pixels`` (checked before decoding)."""
+    _check_jpeg_ends(payload)
+    jpeg_dimensions(payload, max_pixels)
+    return _imdecode(payload, channels)
+
+
+def _check_jpeg_ends(payload: bytes) -> None:
     if len(payload) < 4 or payload[:2] != b"\xff\xd8" or payload[-2:] != b"\xff\xd9":
         raise FrameError("payload is not a complete JPEG (SOI/EOI markers missing)")
-    jpeg_dimensions(payload, max_pixels)
+
+
+def _imdecode(payload: bytes, channels: int) -> np.ndarray:
+    """OpenCV's decode of a JPEG whose size was checked already."""
     flag = cv2.IMREAD_GRAYSCALE if channels == 1 else cv2.IMREAD_COLOR
     try:
         image = cv2.imdecode(np.frombuffer(payload, dtype=np.uint8), flag)
