@@ -9,7 +9,7 @@ field with `setting` when it has a range or a set of choices::
         section: ClassVar[str] = "agent"
         error: ClassVar[type[Exception]] = AgentConfigError
 
-        alpha: float = setting(0.1, gt=0.0, le=1.0, doc="learning rate (eq. 4)")
+        alpha: float = setting(0.1, gt=0.0, le=1.0)
         method: str = setting("sarsa", choices=("sarsa", "qlearning"))
 
         def check(self) -> None:  # constraints between fields, if any
@@ -60,7 +60,6 @@ class Rule:
     choices: tuple[Any, ...] | None = None
     test: Callable[[Any], bool] | None = None
     test_says: str = ""
-    doc: str = ""
 
     def problem(self, value: Any) -> str | None:
         """What is wrong with a value of the right kind, or None (None values pass)."""
@@ -113,11 +112,10 @@ def setting(
     choices: Sequence[Any] | None = None,
     test: Callable[[Any], bool] | None = None,
     test_says: str = "is not allowed",
-    doc: str = "",
 ) -> Any:
     """A dataclass field with its rule (see `Rule`); ``factory`` for a mutable or nested default."""
     options = tuple(choices) if choices is not None else None
-    rule = Rule(ge, gt, le, lt, options, test, test_says, doc)
+    rule = Rule(ge, gt, le, lt, options, test, test_says)
     if factory is not None:
         return dataclasses.field(default_factory=factory, metadata={_META: rule})
     return dataclasses.field(default=default, metadata={_META: rule})
@@ -270,10 +268,6 @@ class Config:
                 value = [list(v) if isinstance(v, tuple) else v for v in value]
             out[f.name] = value
         return out
-
-    def replaced(self, **changes: Any) -> Self:
-        """A copy with some fields changed, checked like a new one."""
-        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
 
 
 def _default_table(f: dataclasses.Field[Any]) -> dict[str, Any]:

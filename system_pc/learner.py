@@ -43,8 +43,8 @@ DEFAULT_ACSD = AcsdConfig(
 )
 """The paper's task (a) situations R1 .. R11: the road centre's column where the camera sees it
 on its nearest scan row (about 3 m ahead), in 11 classes. It tells where the road goes, not only
-where the vehicle is, so it damps the swing a rear-axle offset alone cannot (measured through the
-two-PC loop against 7 lateral x 7 heading bins: docs/decisions.md)."""
+where the vehicle is, so it damps the swing a rear-axle offset alone cannot (docs/decisions.md,
+"the learner's default situations")."""
 
 DEFAULT_REWARD = LateralRewardConfig(scale_m=1.5, exponent=1.0)
 """Linear in |d|, -1 from 1.5 m (half a lane) outwards: the quadratic shape over the 3 m half

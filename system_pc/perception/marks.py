@@ -110,8 +110,8 @@ class MarkConfig(Config):
       ``seed_min_frames`` confident frames, and the result must reach ``seed_min_confidence``
       with two marks seen on ``min_rows`` rows each; else the full search runs as before.
       Off by default: it shortens the perception tail, but a seeded start that settles on the
-      wrong marks teaches and steers from wrong situations (measured through the real loop:
-      `docs/decisions.md`). Enable it only with that measured.
+      wrong marks teaches and steers from wrong situations (docs/decisions.md, "seeded
+      search"). Enable it only with that measured.
     """
 
     section: ClassVar[str] = "marks"

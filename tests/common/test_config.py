@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -94,7 +95,7 @@ def test_direct_construction_is_checked_like_a_table() -> None:
     with pytest.raises(ConfigError, match=r"^outer: expected a table, got \[1\]$"):
         Outer.from_mapping([1])
     with pytest.raises(InnerError, match=r"^inner\.mode"):
-        Inner().replaced(mode="x")
+        dataclasses.replace(Inner(), mode="x")  # a copy is checked like a new one
 
 
 @dataclass(frozen=True)
